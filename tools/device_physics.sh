@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
 # Physics benchmark on the GPU machine (device tool `run`), in three back-to-back calls, because the
 # wheels (warp-lang, newton, mujoco, mujoco-warp, pydantic, trimesh) travel split over three carries
-# of <= 64 MiB, prepared here by `python3 ../shared/device/prepare.py` into .relay1-3 (git-ignored),
+# of <= 64 MiB, prepared here (same versions as the venv) by
+#   python3 ../shared/device/prepare.py warp-lang==1.20.1 newton==1.8.0 mujoco==3.17.0 mujoco-warp==3.17.0 \
+#       pydantic==2.14.4 pydantic-core==2.50.5 annotated-types typing-inspection trimesh==5.2.5
+# into .relay1-3 (git-ignored),
 # with ../shared/device/assemble.py copied to .relay3/. The body model (Anny, ~108 MB) does not travel:
 # the inputs (humanoid specs, hulls, control-rate references of synthetic 300-frame lift / carry
 # sequences) are built here first:
@@ -13,13 +16,25 @@
 #   call 1: carry [".relay1"]  command: mkdir -p /root/stash && cp .relay1/* /root/stash/
 #   call 2: carry [".relay2"]  command: mkdir -p /root/stash && cp .relay2/* /root/stash/
 #   call 3: carry [".relay3"]  command: bash tools/device_physics.sh
-# (this script is call 3). Results: the last JSON line of the output and $OUT/physics_bench.log
+# (this script is call 3). Also put the pure-Python wheels the machine may lack into .relay3/extra/
+# (pip download --no-deps for cp312: pyyaml absl-py etils fsspec importlib_resources zipp typing_extensions numpy). Results: the last JSON line of the output and $OUT/physics_bench.log
 # ("partial ..." lines as each part finishes). Knobs: WORLDS, TRAIN_SECONDS (per sequence),
 # TRAIN_SEQUENCES (0 = throughput only), BENCH_TIMEOUT (whole bench, s; keep the call under 600 s).
 set -o pipefail
-cp .relay3/* /root/stash/ || exit 1
+find .relay3 -maxdepth 1 -type f -exec cp {} /root/stash/ \; || exit 1
 python3 .relay3/assemble.py /root/stash /tmp/site || exit 1
+# Pure-Python (and numpy) dependencies the machine may lack travel in .relay3/extra; each is installed
+# only when the machine's Python cannot import it, so its own numpy etc. are never shadowed.
+for pair in yaml:pyyaml absl:absl_py etils:etils fsspec:fsspec importlib_resources:importlib_resources \
+            zipp:zipp typing_extensions:typing_extensions numpy:numpy; do
+  mod=${pair%%:*}; whl=${pair#*:}
+  if ! PYTHONPATH=/tmp/site python3 -c "import $mod" 2>/dev/null; then
+    echo "installing $whl (missing on this machine)"
+    python3 -m pip install -q --no-index --no-deps --target /tmp/site .relay3/extra/${whl}-*.whl || exit 1
+  fi
+done
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
+python3 -c "import warp, newton, mujoco_warp, torch; print('warp', warp.__version__, 'newton', newton.__version__, 'torch', torch.__version__)" || exit 1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 timeout "${BENCH_TIMEOUT:-540}" python3 tools/bench.py physics --problems .relay3/problems.npz --device cuda:0 \
     --worlds ${WORLDS:-512 4096 16384} --train-seconds "${TRAIN_SECONDS:-130}" --train-sequences "${TRAIN_SEQUENCES:-2}" 2>&1 \

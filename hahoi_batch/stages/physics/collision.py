@@ -13,7 +13,6 @@ import functools
 import numpy as np
 import trimesh
 import warp as wp
-from scipy.spatial import ConvexHull
 
 from hahoi_batch.stages.physics.config import CollisionConfig
 from hahoi_batch.structures import DEFAULT_OBJECT_DENSITY, ObjectMesh
@@ -68,6 +67,13 @@ def points_inside_hulls(hulls: list[Hull], points: np.ndarray, tol: float = 1e-9
 
 
 # --- decomposition ----------------------------------------------------------------------------
+
+
+def ConvexHull(points: np.ndarray):  # noqa: N802
+    # scipy is imported here, not at module load: the GPU step never builds hulls (they come prepared)
+    from scipy.spatial import ConvexHull as _ConvexHull
+
+    return _ConvexHull(points)
 
 
 @functools.cache

@@ -60,7 +60,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from hahoi_batch.bodies.base import BodyModel
 from hahoi_batch.geometry import rotations as rot
@@ -335,6 +334,8 @@ def _mass_properties(
     axes = [np.arange(lo[k] + 0.5 * pitch, hi[k], pitch) for k in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     inside = grid[points_inside_mesh(vertices, faces, grid)]
+    from scipy.spatial import cKDTree  # only when building specs, not on the GPU step path
+
     _, nearest = cKDTree(vertices).query(inside)
     link = vertex_link[nearest]
     cell = pitch**3
