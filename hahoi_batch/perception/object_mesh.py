@@ -220,7 +220,8 @@ def _is_volume(mesh: trimesh.Trimesh) -> bool:
 
 def _convex_hull(mesh: trimesh.Trimesh, path: Path) -> trimesh.Trimesh:
     try:
-        hull = mesh.convex_hull
+        with np.errstate(divide="ignore", invalid="ignore"):  # flat input: zero volume
+            hull = mesh.convex_hull
     except Exception as e:  # noqa: BLE001 - qhull raises its own errors on flat input
         raise InputError(f"{path}: object template is flat or degenerate, no volume ({e})") from None
     if not _is_volume(hull):
