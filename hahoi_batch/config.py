@@ -15,6 +15,7 @@ from pydantic import BaseModel, Field, ValidationError, field_validator, model_v
 
 from hahoi_batch.configbase import Resources, StageConfig, Strict  # noqa: F401 (re-exported)
 from hahoi_batch.stages.human_config import HumanConfig
+from hahoi_batch.stages.object_config import ObjectConfig
 from hahoi_batch.stages.physics.config import PhysicsConfig
 
 SEQUENCE_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
@@ -49,6 +50,7 @@ class Stages(Strict):
     ingest: IngestConfig = IngestConfig()
     synth: SynthConfig = SynthConfig()
     human: HumanConfig = HumanConfig()
+    object: ObjectConfig = ObjectConfig()
     physics: PhysicsConfig = PhysicsConfig()
     export: ExportConfig = ExportConfig()
 

@@ -149,7 +149,9 @@ def convert(job: Job, job_file: str | None = None, stream=None) -> dict:
     ingest_t = ray.remote(pipeline.step_ingest).options(**_options(job.stages.ingest))
     synth_t = ray.remote(pipeline.step_synth).options(**_options(job.stages.synth))
     human_t = ray.remote(pipeline.step_human).options(**_options(job.stages.human))
-    kin_t = ray.remote(pipeline.step_kinematic).options(num_cpus=0.1, max_retries=SYSTEM_RETRIES)
+    object_t = ray.remote(pipeline.step_object).options(**_options(job.stages.object))
+    # tau0 of a video (contacts, QC) costs real CPU; a synthetic sequence only gets checked
+    kin_t = ray.remote(pipeline.step_kinematic).options(num_cpus=1, max_retries=SYSTEM_RETRIES)
     phys_t = ray.remote(pipeline.step_physics).options(**_options(job.stages.physics))
     shard_t = ray.remote(write_shard).options(**_options(job.stages.export))
     job_ref = ray.put(job)
@@ -168,7 +170,7 @@ def convert(job: Job, job_file: str | None = None, stream=None) -> dict:
             while queue and len(in_flight) < max_in_flight:
                 index, item = queue.popleft()
                 ref = ingest_t.remote(item, job_ref)
-                for step in (synth_t, human_t, kin_t, phys_t):
+                for step in (synth_t, human_t, object_t, kin_t, phys_t):
                     ref = step.remote(ref, job_ref)
                 in_flight[ref] = index
             progress.update(running=len(in_flight))

@@ -25,12 +25,12 @@ from hahoi_batch.runner.store import Store, stage_key
 from hahoi_batch.stages.ingest import Ingested, InputError, ingest, sidecar_intrinsics
 from hahoi_batch.structures import Sequence
 
-STAGES = ("ingest", "synth", "human", "kinematic", "physics")
+STAGES = ("ingest", "synth", "human", "object", "kinematic", "physics")
 """Stage steps in order. ``kinematic`` is the step that yields the kinematic sequence: the synth
-output for synthetic inputs; for videos it needs the human (``human``), object and contact stages,
-and the latter two are not in this version yet.
-``physics`` adds tau_phys when enabled. A record's ``final`` names the stage whose stored
-Sequence goes into the dataset."""
+output for synthetic inputs; for videos tau0, assembled from the human (``human``) and object
+(``object``) stages with contacts by proximity (the contact-refinement stage is not in this
+version). ``physics`` adds tau_phys when enabled. A record's ``final`` names the stage whose
+stored Sequence goes into the dataset."""
 
 OK, FAILED = "ok", "failed"
 
@@ -219,6 +219,7 @@ def step_human(record: dict, job: Job) -> dict:
             raise SetupError(str(e)) from e
 
     result = _run(record, "human", job, key, HumanResult, compute)
+    record["ingest_key"] = ingest_key
     if result is not None:
         record["human_key"] = key
         record["human_qc"] = result.qc
@@ -226,18 +227,73 @@ def step_human(record: dict, job: Job) -> dict:
     return record
 
 
+def step_object(record: dict, job: Job) -> dict:
+    """Videos: the object-follow stage (``stages.object``: masks, mesh, scale, tracking) relative
+    to the human anchor. Stores an ``ObjectResult``; its QC figures go into the record (``object_qc``)."""
+    cfg = job.stages.object
+    if record["status"] != OK or record["kind"] != "video" or not cfg.enabled or not record.get("human_key"):
+        return record
+    from hahoi_batch.stages.human import HumanResult
+    from hahoi_batch.stages.object import ObjectResult, reconstruct_object
+
+    store = Store(job.work_path)
+    human_key, ingest_key = record["human_key"], record["ingest_key"]
+    key = stage_key("object", human_key, cfg.params_hash())
+
+    def compute():
+        ingested = store.get("ingest", ingest_key, Ingested)
+        human = store.get("human", human_key, HumanResult)
+        body = body_model(job.body_model.name, job.body_model.model_dir)
+        return reconstruct_object(ingested.local_path, human, body, ingested.sidecar, cfg)
+
+    result = _run(record, "object", job, key, ObjectResult, compute)
+    if result is not None:
+        record["object_key"] = key
+        record["object_qc"] = result.qc
+    return record
+
+
 def step_kinematic(record: dict, job: Job) -> dict:
-    """Checks that a kinematic sequence exists for the input and notes its frame count."""
+    """The kinematic sequence of the input: synthetic ones are complete after ``synth``; for
+    videos tau0 is assembled from the human and object stages (``stages.object.assemble_kinematic``)."""
     if record["status"] != OK:
         return record
+    store = Store(job.work_path)
     if record["kind"] == "video":
-        done = "the human stage ran (stored in the work dir)" if record.get("human_key") else "the human stage is disabled"
-        e = UnsupportedInput(
-            f"{record['uri']}: {done}, but this version has no object and contact stages to complete "
-            "a kinematic sequence yet; only synthetic specs (*.synth.json) convert end to end"
-        )
-        return _fail(record, "kinematic", e, 1)
-    seq = Store(job.work_path).get(record["final"], record["key"], Sequence)
+        if not record.get("object_key"):
+            missing = "human" if not record.get("human_key") else "object"
+            e = UnsupportedInput(f"{record['uri']}: the {missing} stage is disabled; a video needs the human and object "
+                                 "stages to give a kinematic sequence")
+            return _fail(record, "kinematic", e, 1)
+        from hahoi_batch.stages.human import HumanResult
+        from hahoi_batch.stages.object import ObjectResult, assemble_kinematic
+        from hahoi_batch.stages.qc import kinematic_qc
+
+        human_key, object_key = record["human_key"], record["object_key"]
+        key = stage_key("kinematic", object_key, job.body_model.model_dump_json())
+
+        def compute():
+            ingested = store.get("ingest", record["ingest_key"], Ingested)
+            human = store.get("human", human_key, HumanResult)
+            obj = store.get("object", object_key, ObjectResult)
+            body = body_model(job.body_model.name, job.body_model.model_dir)
+            traj = assemble_kinematic(human, obj, body)
+            mesh = obj.mesh
+            obj_doc = ingested.sidecar.get("object", {})
+            if "mass" in obj_doc:
+                mesh.mass = float(obj_doc["mass"])
+            fps = float(ingested.video.fps) if ingested.video is not None else 30.0
+            seq = Sequence(sequence_id=record["sequence_id"], fps=fps, source_uri=record["uri"],
+                           source_sha256=record["source_sha256"], body_model=job.body_model.name, mesh=mesh,
+                           trajectories={"kinematic": traj}, code_version=__version__)
+            seq.qc.update(kinematic_qc(traj, mesh, body, fps))
+            seq.qc["tracking_error"] = None  # no ground truth for a video
+            return seq
+
+        if _run(record, "kinematic", job, key, Sequence, compute) is None:
+            return record
+        record["final"] = "kinematic"
+    seq = store.get(record["final"], record["key"], Sequence)
     record["frames"] = seq.num_frames
     return record
 
@@ -276,6 +332,7 @@ def run_sequence(item: CorpusItem, job: Job) -> dict:
     record = step_ingest(item, job)
     record = step_synth(record, job)
     record = step_human(record, job)
+    record = step_object(record, job)
     record = step_kinematic(record, job)
     return step_physics(record, job)
 

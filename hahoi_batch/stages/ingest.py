@@ -66,33 +66,16 @@ def _read_json(path: Path, what: str) -> dict:
 
 
 def load_template(path: Path, unit: str = "m", category: str = "object") -> ObjectMesh:
-    """Load a template mesh (any format trimesh reads), convert units, centre it at its centre of mass."""
-    import trimesh
+    """Load a template mesh (any format trimesh reads): units converted, repaired, centred at its
+    centre of mass (``perception.object_mesh.load_template``)."""
+    from hahoi_batch.perception.object_mesh import load_template as load
 
-    if not path.is_file():
-        raise InputError(f"{path}: object template mesh not found")
-    try:
-        tm = trimesh.load(path, force="mesh")
-    except Exception as e:  # noqa: BLE001 - trimesh raises many types for bad files
-        raise InputError(f"{path}: cannot read object template mesh ({type(e).__name__}: {e})") from None
-    if len(tm.vertices) < 4 or len(tm.faces) < 4:
-        raise InputError(f"{path}: object template mesh is empty or degenerate ({len(tm.vertices)} vertices, {len(tm.faces)} faces)")
-    if not np.isfinite(tm.vertices).all():
-        raise InputError(f"{path}: object template mesh has NaN or infinite vertices")
-    tm.apply_scale({"m": 1.0, "cm": 0.01, "mm": 0.001}[unit])
-    if not tm.is_watertight:
-        trimesh.repair.fill_holes(tm)
-    centre = tm.center_mass if tm.is_watertight and tm.volume > 0 else tm.bounds.mean(axis=0)
-    tm.apply_translation(-centre)
-    extent = float(np.max(tm.extents))
-    if not 0.01 <= extent <= 10.0:
-        raise InputError(f"{path}: object template is {extent:.3g} m across after unit '{unit}'; set object.template_unit in the sidecar")
-    return ObjectMesh(np.asarray(tm.vertices, np.float32), np.asarray(tm.faces, np.int32), 1.0, category)
+    return load(path, unit=unit, category=category)[0]
 
 
 def read_sidecar(path) -> dict:
     """A sidecar (``<video>.json``), checked against ``schemas/hahoi-v1/sidecar.schema.json``, with
-    the file names under ``precomputed`` made absolute (relative ones are relative to the sidecar).
+    the file names under ``precomputed`` and ``object.template`` made absolute (relative ones are relative to the sidecar).
     Raises InputError naming the file and the first violations."""
     sp = Path(path)
     doc = _read_json(sp, "sidecar")
@@ -101,6 +84,9 @@ def read_sidecar(path) -> dict:
         raise InputError(f"{sp}: malformed sidecar: {errors[0]}" + (f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""))
     if "precomputed" in doc:
         doc["precomputed"] = {k: str(v if Path(v).is_absolute() else sp.parent / v) for k, v in doc["precomputed"].items()}
+    if "template" in doc.get("object", {}):
+        tpl = Path(doc["object"]["template"])
+        doc["object"]["template"] = str(tpl if tpl.is_absolute() else sp.parent / tpl)
     return doc
 
 
@@ -121,9 +107,7 @@ def ingest(sequence_id: str, uri: str, local_path: str, kind: str, source_sha256
         sidecar = read_sidecar(sp)
         obj = sidecar.get("object", {})
         if "template" in obj:
-            tpl = Path(obj["template"])
-            tpl = tpl if tpl.is_absolute() else sp.parent / tpl
-            template = load_template(tpl, obj.get("template_unit", "m"), obj.get("category", "object"))
+            template = load_template(Path(obj["template"]), obj.get("template_unit", "m"), obj.get("category", "object"))
             if "mass" in obj:
                 template.mass = float(obj["mass"])
     if kind == "synth":

@@ -56,7 +56,7 @@ def test_convert_with_faults_and_resume(tmp_path):
     assert set(reasons) == {"zero", "text", "corrupt", "nomesh", "badside", "badspec"}
     assert (
         "empty file" in reasons["zero"]["message"]
-        and "object template mesh not found" in reasons["nomesh"]["message"]
+        and "object template not found" in reasons["nomesh"]["message"]
     )
     assert validate(job.output).ok
     ds = open_dataset(job.output)

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from hahoi_batch.corpus import enumerate_corpus
 from hahoi_batch.runner import pipeline
 from hahoi_batch.runner.store import Store
+from hahoi_batch.structures import Sequence
 
 from .helpers import make_corpus, make_job
 
@@ -28,7 +30,7 @@ def test_failures_have_clear_reasons(job_and_items):
         "zero": ("ingest", "InputError", "empty file (0 bytes)"),
         "text": ("ingest", "InputError", "not a readable video file"),
         "corrupt": ("ingest", "InputError", "not a readable video file"),
-        "nomesh": ("ingest", "InputError", "object template mesh not found"),
+        "nomesh": ("ingest", "InputError", "object template not found"),
         "badside": ("ingest", "InputError", "malformed sidecar: not valid JSON"),
         "badspec": ("ingest", "InputError", "malformed synthetic spec"),
     }
@@ -71,9 +73,9 @@ def test_retries_exhausted(tmp_path):
 
 
 @pytest.mark.slow
-def test_video_runs_the_human_stage_then_stops_before_kinematic(tmp_path, monkeypatch):
-    """A real video goes through ingest and the human stage (stored, cached on a re-run, QC in the
-    record); the kinematic step then fails permanently, naming the missing object stage."""
+def test_video_runs_human_and_object_stages_into_a_kinematic_sequence(tmp_path, monkeypatch):
+    """A real video goes through ingest, the human stage and the object stage (each stored and
+    cached on a re-run, QC in the record) into tau0, the kinematic sequence of the dataset."""
     from tests.perception import SAMPLES, models_dir, sample
 
     sample("dumbbell_squat.mp4")
@@ -81,15 +83,18 @@ def test_video_runs_the_human_stage_then_stops_before_kinematic(tmp_path, monkey
     _, job = make_job(tmp_path, SAMPLES, include=["dumbbell_squat.mp4"])
     [item] = enumerate_corpus(job.corpus)
     rec = pipeline.run_sequence(item, job)
+    assert rec["status"] == "ok", rec.get("error")
     assert rec["stages"]["human"]["attempts"] == 1 and not rec["stages"]["human"]["cached"]
     assert rec["human_qc"]["reproj_median_frac"] < 0.02 and rec["frames"] == 111
-    assert rec["status"] == "failed"
-    e = rec["error"]
-    assert (e["stage"], e["class"], e["permanent"]) == ("kinematic", "UnsupportedInput", True)
-    assert "human stage ran" in e["message"] and "object and contact stages" in e["message"]
-    assert Store(job.work_path).has("human", rec["human_key"])
+    assert rec["final"] == "kinematic" and 0 < rec["object_qc"]["visible_share"] <= 1
+    assert rec["object_qc"]["below_floor_max_m"] <= 0.02
+    seq = Store(job.work_path).get("kinematic", rec["key"], Sequence)
+    traj = seq.trajectories["kinematic"]
+    assert traj.num_frames == 111 and traj.object.pos.shape == (111, 3) and np.isfinite(traj.object.pos).all()
+    assert seq.mesh.vertices.shape[1] == 3 and 0 <= seq.qc["mean_health"] <= 1
     again = pipeline.run_sequence(item, job)
-    assert again["stages"]["human"]["cached"] and again["human_key"] == rec["human_key"]
+    assert again["stages"]["human"]["cached"] and again["stages"]["object"]["cached"]
+    assert again["human_key"] == rec["human_key"] and again["object_key"] == rec["object_key"]
 
 
 def test_missing_models_fail_the_human_stage_at_once(tmp_path, monkeypatch):

@@ -1,0 +1,512 @@
+"""Health-gated 6-DoF object tracking by render-and-compare (the seed paper's tracker,
+``../shared/DESIGN.md`` section 2).
+
+The object is a rigid metric mesh; its pose is ``world_from_object`` ``[x, y, z, qx, qy, qz, qw]``
+[m, xyzw] in the human stage's world frame (z-up, ground z = 0). Per frame t the inputs are the
+observed object mask M (H, W), the camera (intrinsics, world_to_camera), optionally an occluder O
+(H, W) and a calibrated depth map D (H, W) [m]. The occluder is the person: either a bool mask
+(the object is taken to be behind it wherever unseen), or, better, its depth [m] (0 = no person
+there, e.g. the fitted body rendered): an unseen pixel is then excused only for hypotheses that put
+the object behind the person there, so a hypothesis cannot grow into the person's region for free.
+
+Per frame:
+
+1. **refine**: rounds of sampling-based local search from the previous pose (and its constant
+   velocity prediction). Each round renders ``hypotheses`` perturbed poses in one batched Warp
+   launch (``geometry.render.render_silhouettes``: one BVH, rays moved into each hypothesis's
+   object frame) in a square crop around the object, resampled to ``render_size`` pixels, scores
+   them and keeps the best; the spread shrinks every round.
+2. **health** ``h = a_depth * h_depth + a_mask * h_mask`` (weights renormalised over the cues
+   present: without a depth map h = h_mask). ``h_mask`` is the IoU of the rendered and observed
+   masks over the pixels that are neither occluded nor outside the image; ``h_depth`` is
+   ``exp(-0.5 (dz / depth_sigma)^2)`` with dz the median depth difference where both cover.
+3. **mode** (``ModeMachine``): healthy when h > 0.20; degraded when 0.15 < h <= 0.20 (more
+   refinement rounds); h <= 0.15 triggers a re-registration (``register``: a global search over
+   many rendered rotation x placement hypotheses, the best few refined), at most once per
+   cooldown of 10 frames. A frame still at h <= 0.15 is frozen (pose held); frozen stretches are
+   finally interpolated between their healthy neighbours (position linearly, rotation by slerp)
+   and marked ``interpolated``.
+
+Selection adds two physical terms (health itself is image evidence only): hypotheses that push the
+object below z = 0 lose ``floor_penalty`` per centimetre, and, when hand points are given, a
+support prior: an object rests on the floor or in the hands, so the gap between the object and
+its nearest support (its lowest point above z = 0, or the nearest hand point off its surface)
+beyond ``support_tolerance`` costs ``support_penalty`` per centimetre. A silhouette alone barely
+constrains the object's distance along the viewing ray; the supports anchor it to the human's
+metric world.
+
+Shapes: B hypotheses, crops (B, S, S) with S = ``render_size``; V mesh vertices.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from pydantic import Field
+
+from hahoi_batch.configbase import Strict
+from hahoi_batch.geometry import rotations as rot
+from hahoi_batch.structures import TRACKER_MODES, ObjectMesh
+
+SUPPORT_HAND_POINTS = (0, 4, 5, 8, 9, 12, 16, 17, 20)
+"""MediaPipe hand landmarks used by the support prior (wrist, knuckles and fingertips): enough to
+cover the palm and fingers, few enough to be cheap."""
+
+HEALTHY, DEGRADED, REREGISTER, INTERPOLATED = (TRACKER_MODES.index(m) for m in ("healthy", "degraded", "reregister", "interpolated"))
+
+
+class TrackerConfig(Strict):
+    """Tracker settings; thresholds and cooldown are the paper's numbers."""
+
+    a_depth: float = Field(0.5, ge=0, description="Weight of the depth cue in the health score.")
+    a_mask: float = Field(0.5, ge=0, description="Weight of the mask cue in the health score.")
+    healthy_above: float = Field(0.20, description="h above this: healthy (paper: 0.20).")
+    reregister_at: float = Field(0.15, description="h at or below this: re-registration (paper: 0.15).")
+    cooldown_frames: int = Field(10, ge=0, description="Frames after a re-registration before the next one (paper: 10).")
+    interpolate: bool = Field(True, description="Interpolate frozen low-confidence stretches from healthy neighbours.")
+    depth_sigma: float = Field(0.05, gt=0, description="Depth tolerance of h_depth [m].")
+    hypotheses: int = Field(40, ge=4, description="Pose hypotheses rendered per refinement round.")
+    rounds: int = Field(3, ge=1, description="Refinement rounds of a healthy frame.")
+    degraded_rounds: int = Field(4, ge=0, description="Extra rounds of a degraded frame.")
+    sigma_trans: float = Field(0.03, gt=0, description="Initial translation spread [m] (doubled along the viewing ray).")
+    sigma_rot_deg: float = Field(8.0, gt=0, description="Initial rotation spread [deg].")
+    shrink: float = Field(0.55, gt=0, le=1, description="Spread factor per round.")
+    render_size: int = Field(64, ge=16, description="Side [px] of the square crop hypotheses are rendered and compared in.")
+    register_yaws: int = Field(24, ge=1, description="Yaw steps per up-axis in the global search.")
+    register_keep: int = Field(8, ge=1, description="Best global hypotheses refined further.")
+    min_mask_px: int = Field(30, ge=1, description="A mask smaller than this is no observation (object hidden).")
+    floor_penalty: float = Field(0.05, ge=0, description="Score lost per cm below the floor z = 0.")
+    support_penalty: float = Field(0.02, ge=0, description="Score lost per cm of gap to the nearest support (floor or hands); 0 disables the prior.")
+    support_tolerance: float = Field(0.03, ge=0, description="Gap to a support [m] that costs nothing.")
+    seed: int = Field(0, description="Random seed of the hypothesis sampling (tracking is deterministic).")
+
+
+@dataclass
+class FrameResult:
+    """One tracked frame: pose (7,), health h, mode index into ``TRACKER_MODES``, frozen (held
+    pose, to be interpolated), iou (h_mask), rendered (hypotheses rendered this frame)."""
+
+    pose: np.ndarray
+    health: float
+    mode: int
+    frozen: bool
+    iou: float
+    rendered: int
+
+
+@dataclass
+class TrackResult:
+    """A tracked clip: poses (T, 7) world_from_object; health (T,); mode (T,) int8 into
+    ``TRACKER_MODES``; iou (T,); reregistrations: count; rendered: hypotheses rendered."""
+
+    poses: np.ndarray
+    health: np.ndarray
+    mode: np.ndarray
+    iou: np.ndarray
+    reregistrations: int
+    rendered: int
+    frames: list[FrameResult] = field(default_factory=list, repr=False)
+
+
+# --- mode machine (pure logic) ----------------------------------------------------------------
+
+
+class ModeMachine:
+    """The health gate of one clip, independent of rendering so it can be tested on scripted
+    health values. ``step`` gets the health after the normal refinement and two callbacks that
+    do more work and return the new health."""
+
+    def __init__(self, config: TrackerConfig):
+        self.config = config
+        self.cooldown_left = 0
+        self.reregistrations = 0
+
+    def step(self, h: float, refine_more: Callable[[], float], reregister: Callable[[], float],
+             observed: bool = True) -> tuple[int, float, bool]:
+        """-> (mode, final health, frozen). Unobserved frames (object hidden) are frozen without
+        a re-registration attempt: there is nothing to register against."""
+        c = self.config
+        mode, frozen = HEALTHY, False
+        if not observed:
+            mode, frozen = DEGRADED, True
+        elif h <= c.healthy_above:
+            if h <= c.reregister_at and self.cooldown_left == 0:
+                h = reregister()
+                self.reregistrations += 1
+                self.cooldown_left = c.cooldown_frames + 1  # this frame counts down below
+                mode = REREGISTER
+            else:
+                h = refine_more()
+                mode = DEGRADED
+            frozen = h <= c.reregister_at
+        self.cooldown_left = max(0, self.cooldown_left - 1)
+        return mode, h, frozen
+
+
+def interpolate_frozen(poses: np.ndarray, frozen: np.ndarray) -> np.ndarray:
+    """Poses (T, 7) with each frozen stretch replaced by the interpolation between the nearest
+    non-frozen frames on either side (held at the clip's ends; unchanged when all are frozen)."""
+    poses = np.array(poses, dtype=np.float64)
+    good = np.flatnonzero(~np.asarray(frozen, bool))
+    if len(good) == 0 or len(good) == len(poses):
+        return poses
+    for t in np.flatnonzero(frozen):
+        k = np.searchsorted(good, t)
+        a, b = good[max(k - 1, 0)], good[min(k, len(good) - 1)]
+        w = 0.0 if a == b else (t - a) / (b - a)
+        poses[t, :3] = (1 - w) * poses[a, :3] + w * poses[b, :3]
+        poses[t, 3:] = rot.slerp(poses[a, 3:], poses[b, 3:], w)
+    return poses
+
+
+# --- geometry helpers -------------------------------------------------------------------------
+
+
+def _perturb(pose: np.ndarray, n: int, sigma_t: float, sigma_r: float, ray: np.ndarray, rng) -> np.ndarray:
+    """(n, 7) poses around ``pose``: translation N(0, sigma_t^2) plus an extra 2 sigma_t along the
+    unit viewing ray (depth is the least constrained direction), rotation by a random axis-angle
+    of spread sigma_r [rad] applied in the world frame."""
+    dt = rng.normal(0.0, sigma_t, (n, 3)) + rng.normal(0.0, 2.0 * sigma_t, (n, 1)) * ray
+    dq = rot.from_axis_angle(rng.normal(0.0, sigma_r, (n, 3)))
+    out = np.empty((n, 7))
+    out[:, :3] = pose[:3] + dt
+    out[:, 3:] = rot.normalize(rot.multiply(dq, np.broadcast_to(pose[3:], (n, 4))))
+    return out
+
+
+def rotation_grid(yaws: int) -> np.ndarray:
+    """(6 * yaws, 4) xyzw rotations: each of the object's six axis directions turned to world up,
+    times ``yaws`` turns about world z (objects rest on a face, or are held roughly so)."""
+    ups = [np.zeros(3), [np.pi / 2, 0, 0], [-np.pi / 2, 0, 0], [0, np.pi / 2, 0], [0, -np.pi / 2, 0], [np.pi, 0, 0]]
+    base = rot.from_axis_angle(np.asarray(ups, dtype=np.float64))
+    yaw = rot.from_axis_angle(np.outer(np.arange(yaws) * 2 * np.pi / yaws, [0.0, 0.0, 1.0]))
+    return rot.normalize(rot.multiply(np.repeat(yaw, len(base), 0), np.tile(base, (yaws, 1))))
+
+
+def _world_points(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(B, P, 3) object-frame points (P, 3) under poses (B, 7)."""
+    R = rot.to_matrix(poses[:, 3:])
+    return np.einsum("bij,pj->bpi", R, points) + poses[:, None, :3]
+
+
+def _project(points_w: np.ndarray, K: np.ndarray, E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (..., 2) and camera depth (...,) of world points (..., 3)."""
+    pc = points_w @ E[:, :3].T + E[:, 3]
+    z = pc[..., 2]
+    zs = np.where(z > 1e-6, z, 1e-6)
+    return np.stack([K[0] * pc[..., 0] / zs + K[2], K[1] * pc[..., 1] / zs + K[3]], -1), z
+
+
+# --- the tracker ------------------------------------------------------------------------------
+
+
+class ObjectTracker:
+    """Render-and-compare tracker of one rigid mesh over one clip; feed frames in order with
+    :meth:`update`, then :meth:`finish`. device: Warp device of the renderer (None = default)."""
+
+    def __init__(self, mesh: ObjectMesh, config: TrackerConfig | None = None, device=None):
+        from hahoi_batch.geometry.render import RenderMesh, Scene
+
+        self.config = config or TrackerConfig()
+        self.mesh = mesh
+        v = np.asarray(mesh.vertices, np.float32)
+        self.scene = Scene([RenderMesh(vertices=v, faces=np.asarray(mesh.faces, np.int32), instance_id=1)], device=device)
+        lo, hi = v.min(0), v.max(0)
+        self.corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])], np.float64)
+        step = max(1, len(v) // 400)
+        self.floor_points = v[::step].astype(np.float64)  # vertices tested against the floor
+        from hahoi_batch.geometry.metrics import sample_surface
+
+        self.surface = np.asarray(sample_surface(v, np.asarray(mesh.faces), 128, seed=0), np.float64)
+        self.hands: np.ndarray | None = None  # (N, 3) world hand points of the current frame
+        self.radius = float(np.linalg.norm(hi - lo) / 2)
+        self.rng = np.random.default_rng(self.config.seed)
+        self.machine = ModeMachine(self.config)
+        self.frames: list[FrameResult] = []
+        self._rendered = 0
+
+    def set_hands(self, hands: np.ndarray | None) -> None:
+        """Hand points of the current frame for the support prior: (N, 3) world [m], or (2, 21, 3)
+        MediaPipe hands (the ``SUPPORT_HAND_POINTS`` are kept); None = no prior. NaN rows dropped."""
+        if hands is not None:
+            hands = np.asarray(hands, np.float64)
+            if hands.shape[-2:] == (21, 3):
+                hands = hands[..., SUPPORT_HAND_POINTS, :]
+            hands = hands.reshape(-1, 3)
+            hands = hands[np.isfinite(hands).all(1)]
+        self.hands = hands
+
+    # --- observation of one frame ---
+
+    def _crop(self, mask, K, E, poses, occluder, depth):
+        """Square crop (x0, y0, side) around the observed mask and the projected poses, and the
+        observation resampled to it: intrinsics (4,), mask (S, S), inside (S, S) bool, occluder depth
+        (S, S) [m] (inf = none; 0 = a bool occluder, in front of everything) or None, depth or None."""
+        import cv2
+
+        H, W = mask.shape
+        uv, _ = _project(_world_points(poses, self.corners).reshape(-1, 3), K, E)
+        xs, ys = [uv[:, 0]], [uv[:, 1]]
+        if mask.any():
+            rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+            xs.append(np.array([cols[0], cols[-1] + 1.0]))
+            ys.append(np.array([rows[0], rows[-1] + 1.0]))
+        x = np.clip(np.concatenate(xs), -W, 2 * W)
+        y = np.clip(np.concatenate(ys), -H, 2 * H)
+        side = max(x.max() - x.min(), y.max() - y.min()) * 1.25 + 8.0
+        x0, y0 = (x.max() + x.min() - side) / 2, (y.max() + y.min() - side) / 2
+        S = self.config.render_size
+        k = S / side
+        A = np.array([[k, 0, -x0 * k], [0, k, -y0 * k]], np.float64)
+        m = cv2.warpAffine(mask.astype(np.float32), A, (S, S), flags=cv2.INTER_AREA if k < 1 else cv2.INTER_LINEAR) > 0.5
+        inside = cv2.warpAffine(np.ones((H, W), np.float32), A, (S, S), flags=cv2.INTER_LINEAR, borderValue=0) > 0.5
+        occ = None  # (S, S) occluder depth [m]; inf = in front of everything (bool occluder)
+        if occluder is not None:
+            o = np.asarray(occluder)
+            if o.dtype == bool:
+                hit = cv2.warpAffine(o.astype(np.float32), A, (S, S), flags=cv2.INTER_LINEAR) > 0.5
+                occ = np.where(hit, np.float32(0.0), np.float32(np.inf))
+            else:
+                occ = cv2.warpAffine(o.astype(np.float32), A, (S, S), flags=cv2.INTER_NEAREST)
+                occ = np.where(occ > 0, occ, np.float32(np.inf))
+            occ[m] = np.inf  # where the object is seen, nothing hides it
+        d = None
+        if depth is not None:
+            d = cv2.warpAffine(np.asarray(depth, np.float32), A, (S, S), flags=cv2.INTER_NEAREST)
+        Kc = np.array([K[0] * k, K[1] * k, (K[2] - x0) * k, (K[3] - y0) * k], np.float32)
+        return Kc, m, inside, occ, d
+
+    def _score(self, poses, K, E, obs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(health (B,), iou (B,), selection score (B,)) of pose hypotheses (B, 7)."""
+        from hahoi_batch.geometry.render import render_silhouettes
+
+        Kc, m, inside, occ, d = obs
+        S = self.config.render_size
+        r = render_silhouettes(self.scene, Kc, E.astype(np.float32), S, S, poses.astype(np.float32))
+        self._rendered += len(poses)
+        sil = r["silhouette"] & inside
+        if occ is not None:  # hidden: rendered behind the occluder (and not seen)
+            sil = sil & ~(r["depth"] >= occ)
+        mv = m & inside
+        inter = (sil & mv).reshape(len(poses), -1).sum(1)
+        union = (sil | mv).reshape(len(poses), -1).sum(1)
+        iou = inter / np.maximum(union, 1)
+        c = self.config
+        h = iou.copy()
+        if d is not None and c.a_depth > 0:
+            hd = np.zeros(len(poses))
+            for b in range(len(poses)):
+                both = sil[b] & mv & (d > 0)
+                if both.any():
+                    dz = float(np.median(r["depth"][b][both] - d[both]))
+                    hd[b] = np.exp(-0.5 * (dz / c.depth_sigma) ** 2)
+            h = (c.a_depth * hd + c.a_mask * iou) / max(c.a_depth + c.a_mask, 1e-12)
+        return h, iou, h - self._physics_cost(poses)
+
+    def _physics_cost(self, poses: np.ndarray) -> np.ndarray:
+        """(B,) score lost to the floor and support terms (module docstring)."""
+        c = self.config
+        low = _world_points(poses, self.floor_points)[..., 2].min(1)
+        cost = c.floor_penalty * 100.0 * np.maximum(0.0, -low)
+        if self.hands is not None and len(self.hands) and c.support_penalty > 0:
+            R = rot.to_matrix(poses[:, 3:])  # hand points into each hypothesis's object frame
+            local = np.einsum("bji,bnj->bni", R, self.hands[None] - poses[:, None, :3])
+            gap_hand = np.sqrt(((local[:, :, None] - self.surface[None, None]) ** 2).sum(-1).min(axis=(1, 2)))
+            gap = np.minimum(np.abs(low), gap_hand)
+            cost = cost + c.support_penalty * 100.0 * np.maximum(0.0, gap - c.support_tolerance)
+        return cost
+
+    def _refine(self, pose, K, E, obs, rounds: int, extra=()) -> tuple[np.ndarray, float, float]:
+        """Local search from ``pose`` (and ``extra`` candidate poses); -> (best pose, h, iou)."""
+        c = self.config
+        cand = np.vstack([pose[None], *[p[None] for p in extra]])
+        h, iou, score = self._score(cand, K, E, obs)
+        i = int(np.argmax(score))
+        best, best_h, best_iou, best_s = cand[i], h[i], iou[i], score[i]
+        cam = -E[:, :3].T @ E[:, 3]
+        st, sr = c.sigma_trans, np.deg2rad(c.sigma_rot_deg)
+        for _ in range(rounds):
+            ray = best[:3] - cam
+            ray = ray / max(np.linalg.norm(ray), 1e-9)
+            hyp = _perturb(best, c.hypotheses, st, sr, ray, self.rng)
+            h, iou, score = self._score(hyp, K, E, obs)
+            i = int(np.argmax(score))
+            if score[i] > best_s:
+                best, best_h, best_iou, best_s = hyp[i], h[i], iou[i], score[i]
+            st, sr = st * c.shrink, sr * c.shrink
+        return best, float(best_h), float(best_iou)
+
+    def register(self, mask, K, E, occluder=None, depth=None, depth_hint: float | None = None,
+                 prior: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
+        """Global pose search on one frame -> (pose (7,), h, iou). Rotations: ``rotation_grid``
+        (plus the prior's); placements along the ray through the mask's centroid at the depth
+        that matches the silhouette's size and, where it lies in front of the camera, at the
+        depth that rests the object on the floor. The best ``register_keep`` are refined."""
+        c = self.config
+        K = np.asarray(K, np.float64)
+        E = np.asarray(E, np.float64)
+        ys, xs = np.nonzero(mask)
+        if len(xs) < c.min_mask_px:
+            raise ValueError(f"cannot register on a mask of {len(xs)} px (< min_mask_px {c.min_mask_px})")
+        Rc, tc = E[:, :3], E[:, 3]
+        cam = -Rc.T @ tc
+        ray = Rc.T @ np.array([(xs.mean() + 0.5 - K[2]) / K[0], (ys.mean() + 0.5 - K[3]) / K[1], 1.0])
+        ray /= np.linalg.norm(ray)
+        quats = rotation_grid(c.register_yaws)
+        if prior is not None:
+            quats = np.vstack([quats, prior[3:][None]])
+        d0 = float(depth_hint) if depth_hint else (float(np.linalg.norm(prior[:3] - cam)) if prior is not None else 2.0)
+        n = len(quats)
+        poses = np.zeros((n, 7))
+        poses[:, :3] = cam + d0 * ray
+        poses[:, 3:] = quats
+        # size: full-frame silhouette areas at depth d0 -> depth where the area matches the mask
+        area = len(xs) * (1.0 / max(1e-6, 1.0 - self._occluded_share(mask, occluder)))
+        rendered = self._full_areas(poses, K, E, mask.shape)
+        d_size = d0 * np.sqrt(np.maximum(rendered, 1.0) / area)
+        cand = [np.column_stack([cam + d_size[:, None] * ray, quats])]
+        # floor: lowest point at z = 0 (the centre's height above its lowest point, per rotation)
+        low = _world_points(np.column_stack([np.zeros((n, 3)), quats]), self.floor_points)[..., 2].min(1)
+        if abs(ray[2]) > 1e-6:
+            d_floor = (-low - cam[2]) / ray[2]
+            ok = d_floor > 0.1
+            cand.append(np.column_stack([cam + d_floor[ok, None] * ray, quats[ok]]))
+        cand = np.vstack(cand)
+        obs = self._crop(mask, K, E, cand, occluder, depth)
+        h, iou, score = self._score(cand, K, E, obs)
+        top = np.argsort(score)[::-1][: c.register_keep]
+        best = (None, -np.inf, 0.0, -np.inf)
+        for i in top:
+            p, hh, ii = self._refine(cand[i], K, E, obs, c.rounds + c.degraded_rounds)
+            s = hh - float(self._physics_cost(p[None])[0])
+            if s > best[3]:
+                best = (p, hh, ii, s)
+        return best[0], best[1], best[2]
+
+    def _occluded_share(self, mask, occluder) -> float:
+        """Share of the mask's (grown) bounding box that the occluder covers: a rough correction
+        of the visible area for hidden parts."""
+        if occluder is None:
+            return 0.0
+        rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+        box = occluder[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
+        return float(min(box.mean(), 0.8))
+
+    def _full_areas(self, poses, K, E, shape) -> np.ndarray:
+        """Silhouette areas [px of the full frame] of poses (B, 7), rendered at reduced size."""
+        from hahoi_batch.geometry.render import render_silhouettes
+
+        H, W = shape
+        k = min(1.0, 160.0 / max(H, W))
+        w, h = max(int(W * k), 1), max(int(H * k), 1)
+        Kc = np.array([K[0] * k, K[1] * k, K[2] * k, K[3] * k], np.float32)
+        r = render_silhouettes(self.scene, Kc, E.astype(np.float32), w, h, poses.astype(np.float32))
+        self._rendered += len(poses)
+        return r["silhouette"].reshape(len(poses), -1).sum(1) / (k * k)
+
+    # --- per frame ---
+
+    def update(self, mask: np.ndarray, intrinsics, world_to_camera, occluder: np.ndarray | None = None,
+               depth: np.ndarray | None = None, depth_hint: float | None = None,
+               init_pose: np.ndarray | None = None, hands: np.ndarray | None = None) -> FrameResult:
+        """Track one frame. mask (H, W) bool observed object pixels; intrinsics (4,) fx, fy, cx,
+        cy [px]; world_to_camera (3, 4); occluder (H, W) bool or None; depth (H, W) [m] (0 =
+        unknown) or None; depth_hint: rough camera distance [m] for a global search (e.g. the
+        person's); init_pose (7,): use instead of searching when nothing is tracked yet; hands:
+        (N, 3) world points of the hands [m] or (2, 21, 3) MediaPipe hands (support prior), or None."""
+        c = self.config
+        self.set_hands(hands)
+        mask = np.asarray(mask, bool)
+        K = np.asarray(intrinsics, np.float64)
+        E = np.asarray(world_to_camera, np.float64)
+        before = self._rendered
+        observed = int(mask.sum()) >= c.min_mask_px
+        last = next((f for f in reversed(self.frames) if not f.frozen), None)
+        if last is None and init_pose is None:
+            if not observed:  # nothing to start from yet: an empty frame, filled in at the end
+                res = FrameResult(np.array([0, 0, 0, 0, 0, 0, 1.0]), 0.0, DEGRADED, True, 0.0, 0)
+                self.frames.append(res)
+                return res
+            pose, h, iou = self.register(mask, K, E, occluder, depth, depth_hint)
+            self.machine.reregistrations += 1
+            self.machine.cooldown_left = c.cooldown_frames
+            mode, frozen = REREGISTER, h <= c.reregister_at
+        else:
+            prev = last.pose if last is not None else np.asarray(init_pose, np.float64)
+            if not observed:
+                mode, h, frozen = self.machine.step(0.0, lambda: 0.0, lambda: 0.0, observed=False)
+                res = FrameResult(prev.copy(), 0.0, mode, True, 0.0, 0)
+                self.frames.append(res)
+                return res
+            extra = []
+            good = [f for f in self.frames[-2:] if not f.frozen]
+            if len(good) == 2 and len(self.frames) >= 2 and not self.frames[-1].frozen and not self.frames[-2].frozen:
+                a, b = good[0].pose, good[1].pose  # constant-velocity prediction
+                pred = b.copy()
+                pred[:3] = 2 * b[:3] - a[:3]
+                pred[3:] = rot.normalize(rot.multiply(rot.multiply(b[3:], rot.conjugate(a[3:])), b[3:]))
+                extra.append(pred)
+            obs = self._crop(mask, K, E, np.vstack([prev[None], *[e[None] for e in extra]]), occluder, depth)
+            pose, h, iou = self._refine(prev, K, E, obs, c.rounds, extra)
+            state = {"pose": pose, "iou": iou}
+
+            def refine_more():
+                p, hh, ii = self._refine(state["pose"], K, E, obs, c.degraded_rounds)
+                state.update(pose=p, iou=ii)
+                return hh
+
+            def reregister():
+                p, hh, ii = self.register(mask, K, E, occluder, depth, depth_hint, prior=prev)
+                if hh < h:  # keep the better of the two
+                    return h
+                state.update(pose=p, iou=ii)
+                return hh
+
+            mode, h, frozen = self.machine.step(h, refine_more, reregister)
+            pose, iou = state["pose"], state["iou"]
+            if frozen:
+                pose = prev.copy()
+        res = FrameResult(np.asarray(pose, np.float64), float(h), mode, bool(frozen), float(iou), self._rendered - before)
+        self.frames.append(res)
+        return res
+
+    def finish(self) -> TrackResult:
+        """The clip: frozen stretches interpolated (``config.interpolate``) and marked."""
+        if not self.frames:
+            raise ValueError("no frames were tracked")
+        poses = np.stack([f.pose for f in self.frames])
+        frozen = np.array([f.frozen for f in self.frames])
+        mode = np.array([f.mode for f in self.frames], np.int8)
+        if frozen.all():
+            raise ValueError("the object was never tracked with confidence (every frame frozen)")
+        if self.config.interpolate:
+            poses = interpolate_frozen(poses, frozen)
+            mode[frozen] = INTERPOLATED
+        else:  # hold the first confident pose before it (the frames before it have no pose at all)
+            first = int(np.flatnonzero(~frozen)[0])
+            poses[:first] = poses[first]
+        return TrackResult(
+            poses=poses, health=np.array([f.health for f in self.frames]), mode=mode,
+            iou=np.array([f.iou for f in self.frames]), reregistrations=self.machine.reregistrations,
+            rendered=self._rendered, frames=self.frames,
+        )
+
+
+def track(mesh: ObjectMesh, masks: np.ndarray, intrinsics: np.ndarray, world_to_camera: np.ndarray,
+          occluders: np.ndarray | None = None, depth: np.ndarray | None = None,
+          config: TrackerConfig | None = None, depth_hint: np.ndarray | None = None,
+          hands: np.ndarray | None = None, device=None, log=None) -> TrackResult:
+    """Track a whole clip held in memory: masks (T, H, W), intrinsics (T, 4), world_to_camera
+    (T, 3, 4), occluders (T, H, W) or None, depth (T, H, W) or None, depth_hint (T,) or None,
+    hands (T, N, 3) world hand points or None."""
+    tracker = ObjectTracker(mesh, config, device=device)
+    for t in range(len(masks)):
+        tracker.update(masks[t], intrinsics[t], world_to_camera[t],
+                       None if occluders is None else occluders[t], None if depth is None else depth[t],
+                       None if depth_hint is None else float(depth_hint[t]),
+                       hands=None if hands is None else hands[t])
+        if log and (t + 1) % 50 == 0:
+            log(f"tracked {t + 1}/{len(masks)} frames")
+    return tracker.finish()

@@ -1,0 +1,452 @@
+"""Object stage: object-follow reconstruction relative to the human anchor. Video + ``HumanResult``
+-> canonical metric mesh + 6-DoF pose per frame in the human's world frame, with health and mode
+per frame, and the coarse interaction trajectory tau0 (``assemble_kinematic``).
+
+Steps (``reconstruct_object``):
+
+1. **mesh** (``canonical_mesh``): the sidecar's ``object.template`` (metric with
+   ``object.template_unit``), else ``precomputed.object_mesh`` (image-to-3D output: unknown scale),
+   else a primitive (``object.category`` when it is one of box / cylinder / chair / table, else a
+   box) whose dimensions are fitted to clean frames (``fit_primitive``).
+2. **occluder**: the fitted body rendered per frame (its depth, ``config.occluder_max_side``): the
+   object is hidden where the body is in front of it. Hands: the fitted body's hand keypoints.
+3. **masks**: ``precomputed.masks`` (PNG folder, COCO RLE, npz), else the embedded segmenter
+   (``perception.object_masks``: prompt box/point from the sidecar, else background model minus the
+   body, near the hands; propagated by GrabCut).
+4. **depth**: ``precomputed.depth`` (MoGe-style relative maps) calibrated to the human anchor
+   (``fitting.depth``); by default none: the tracker's support prior (floor or hands) and the
+   metric mesh's size place the object along the viewing ray.
+5. **poses**: ``precomputed.object_poses`` (FoundationPose-style camera_from_object), scored with
+   the tracker's health; else the health-gated render-and-compare tracker
+   (``perception.object_tracker``).
+6. **scale** (``perception.object_scale``, paper numbers) when the mesh is not metric
+   (``scale_mode``), with one re-registration of the reference frames; a scale s* != 1 re-tracks.
+
+QC (``ObjectResult.qc``): mean health, share of frames re-registered / interpolated / with a
+visible mask, deepest object point below the floor [m], the mesh and mask sources, s*.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hahoi_batch.geometry import rotations as rot
+from hahoi_batch.perception.object_mesh import PRIMITIVES, load_template, primitive_dims_from_extent, primitive_mesh
+from hahoi_batch.perception.object_tracker import (
+    HEALTHY, INTERPOLATED, REREGISTER, ObjectTracker, TrackResult, interpolate_frozen,
+)
+from hahoi_batch.stages.object_config import ObjectConfig
+from hahoi_batch.structures import ObjectMesh, ObjectTrack, Trajectory, TRACKER_MODES
+from hahoi_batch.video import InputError
+
+CONTACT_DISTANCE = 0.02
+"""A body part touches the object when one of its (subsampled) vertices is this close [m]."""
+
+
+class NoObjectError(InputError):
+    """The object was (almost) never visible: nothing to reconstruct."""
+
+
+@dataclass
+class ObjectResult:
+    """The object stage's output for one video of T frames.
+
+    mesh: metric ``ObjectMesh`` (object frame at its centre of mass); track: world poses, health
+    and tracker mode per frame; visible: (T,) a mask was observed; qc: QC figures; timings:
+    seconds per step; sources: where the mesh, masks, depth and poses came from.
+    """
+
+    mesh: ObjectMesh
+    track: ObjectTrack
+    visible: np.ndarray
+    qc: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+    sources: dict = field(default_factory=dict)
+
+
+# --- mesh ---------------------------------------------------------------------------------------
+
+
+def canonical_mesh(sidecar: dict, config: ObjectConfig) -> tuple[ObjectMesh | None, dict]:
+    """(mesh or None when a primitive must be fitted, info {source, metric, kind, ...})."""
+    obj = sidecar.get("object", {}) or {}
+    pre = sidecar.get("precomputed", {}) or {}
+    category = obj.get("category", "object")
+    if obj.get("template"):
+        mesh, report = load_template(obj["template"], unit=obj.get("template_unit", "m"), category=category, mass=obj.get("mass"))
+        return mesh, {"source": "template", "metric": "template_unit" in obj, **report}
+    if pre.get("object_mesh"):
+        mesh, report = load_template(pre["object_mesh"], unit="m", category=category, mass=obj.get("mass"))
+        return mesh, {"source": "precomputed", "metric": False, **report}
+    kind = config.primitive.kind
+    if kind == "auto":
+        kind = category if category in PRIMITIVES else "box"
+    return None, {"source": "primitive", "metric": True, "kind": kind}
+
+
+def fit_primitive(kind: str, masks, occluders, intrinsics, world_to_camera, hands, frames, config: ObjectConfig,
+                  depth_hint, device=None, log=None) -> tuple[ObjectMesh, dict]:
+    """A primitive's dimensions fitted to the masks of clean ``frames``: the initial guess from the
+    first frame's mask size at the person's distance, then coordinate descent over per-dimension
+    factors, each candidate scored by the median over frames of the best refined pose's score
+    (IoU minus the floor/support terms). Poses are registered once, with the initial guess."""
+    K, E = intrinsics, world_to_camera
+    t0 = frames[0]
+    ys, xs = np.nonzero(masks[t0])
+    d = float(depth_hint[t0])
+    ex = (xs.max() - xs.min() + 1) * d / K[t0][0]
+    ez = (ys.max() - ys.min() + 1) * d / K[t0][1]
+    dims = np.asarray(primitive_dims_from_extent(kind, (ex, ex, ez)), np.float64)
+    tcfg = config.tracker.model_copy(update={"rounds": 2, "register_keep": 4})
+    tracker = ObjectTracker(primitive_mesh(kind, dims), tcfg, device=device)
+    poses = []
+    for t in frames:
+        tracker.set_hands(hands[t])
+        poses.append(tracker.register(masks[t], K[t], E[t], occluders(t), None, float(depth_hint[t]))[0])
+
+    def score(dims_try) -> float:
+        tr = ObjectTracker(primitive_mesh(kind, dims_try), tcfg, device=device)
+        vals = []
+        for t, p in zip(frames, poses):
+            tr.set_hands(hands[t])
+            occ = occluders(t)
+            obs = tr._crop(masks[t], K[t], E[t], p[None], occ, None)
+            best, h, _ = tr._refine(p, K[t], E[t], obs, 2)
+            vals.append(h - float(tr._physics_cost(best[None])[0]))
+        return float(np.median(vals))
+
+    best = score(dims)
+    tried = 1
+    for _ in range(config.primitive.sweeps):
+        for i in range(len(dims)):
+            for f in config.primitive.factors:
+                if f == 1.0:
+                    continue
+                cand = dims.copy()
+                cand[i] *= f
+                s = score(cand)
+                tried += 1
+                if s > best:
+                    best, dims = s, cand
+    if log:
+        log(f"primitive {kind}: dims {np.round(dims, 3).tolist()} m (score {best:.3f}, {tried} candidates)")
+    return primitive_mesh(kind, dims), {"dims": dims.tolist(), "score": best, "candidates": tried}
+
+
+# --- per-frame observations ---------------------------------------------------------------------
+
+
+class BodyOccluder:
+    """The fitted body's depth per frame [m] (0 = no body), rendered at most ``max_side`` px and
+    upsampled to the frame: where the body is in front of the object, the object is hidden."""
+
+    def __init__(self, body_model, body, camera, max_side: int, device=None):
+        from hahoi_batch.geometry.render import RenderMesh, Scene
+
+        self.body_model, self.body, self.camera = body_model, body, camera
+        self.k = min(1.0, max_side / max(camera.width, camera.height))
+        self.size = (max(1, round(camera.width * self.k)), max(1, round(camera.height * self.k)))
+        first = body_model.forward(body.shape, body.root_pos[:1], body.joint_rot[:1], with_vertices=True).vertices[0]
+        self.scene = Scene([RenderMesh(vertices=first.astype(np.float32), faces=body_model.faces, instance_id=1)], device=device)
+        self.small: list[np.ndarray] = []
+        self._chunk, self._start = None, -1
+
+    def _vertices(self, t: int) -> np.ndarray:
+        if self._chunk is None or not (self._start <= t < self._start + len(self._chunk)):
+            b = self.body
+            sl = slice(t, min(t + 32, len(b.root_pos)))
+            self._chunk = self.body_model.forward(b.shape, b.root_pos[sl], b.joint_rot[sl], with_vertices=True).vertices
+            self._start = t
+        return self._chunk[t - self._start]
+
+    def render(self, t: int) -> np.ndarray:
+        """(h, w) float16 body depth of frame t at the reduced size (kept for :meth:`full`)."""
+        from hahoi_batch.geometry.render import render_batch
+
+        self.scene.update(0, vertices=self._vertices(t).astype(np.float32))
+        K = self.camera.intrinsics[t] * np.float32(self.k)
+        w, h = self.size
+        d = render_batch(self.scene, K, self.camera.world_to_camera[t], w, h, shade=False)["depth"][0]
+        self.small.append(d.astype(np.float16))
+        return self.small[-1]
+
+    def full(self, t: int) -> np.ndarray:
+        """(H, W) float32 body depth of frame t at the frame's size."""
+        import cv2
+
+        return cv2.resize(self.small[t].astype(np.float32), (self.camera.width, self.camera.height), interpolation=cv2.INTER_NEAREST)
+
+
+def _hand_pixels(hand_pos: np.ndarray, K: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """(2, 2) pixel positions of the two hands' centres (mean of the 21 keypoints) [px]."""
+    c = np.asarray(hand_pos, np.float64).mean(axis=1)  # (2, 3)
+    pc = c @ E[:, :3].T + E[:, 3]
+    z = np.maximum(pc[:, 2], 1e-6)
+    return np.stack([K[0] * pc[:, 0] / z + K[2], K[1] * pc[:, 1] / z + K[3]], -1)
+
+
+def _camera_distance(pos: np.ndarray, E: np.ndarray) -> float:
+    return float(np.linalg.norm(pos @ E[:, :3].T + E[:, 3]))
+
+
+# --- the stage ----------------------------------------------------------------------------------
+
+
+def reconstruct_object(video_path, human, body_model, sidecar: dict | None = None, config: ObjectConfig | None = None,
+                       log=None) -> ObjectResult:
+    """Run the object stage on one video whose human stage gave ``human`` (``HumanResult``).
+
+    sidecar: the sequence's sidecar (``stages.ingest.read_sidecar``: precomputed paths already
+    resolved). Raises ``InputError`` for unusable inputs (bad precomputed files, templates) and
+    ``NoObjectError`` when the object's mask is (almost) always empty."""
+    from hahoi_batch.perception.object_masks import ObjectSegmenter
+    from hahoi_batch.perception.precomputed_object import load_depth_maps, load_object_masks, load_object_poses
+    from hahoi_batch.video import iter_frames
+
+    config = config or ObjectConfig()
+    sidecar = sidecar or {}
+    pre = sidecar.get("precomputed", {}) or {}
+    cam, body = human.camera, human.body
+    T, W, H = len(human.times), cam.width, cam.height
+    K = cam.intrinsics.astype(np.float64)
+    E = cam.world_to_camera.astype(np.float64)
+    timings: dict = {}
+    sources: dict = {}
+    depth_hint = np.array([_camera_distance(body.root_pos[t].astype(np.float64), E[t]) for t in range(T)])
+
+    # 1-3: occluder and masks (one pass over the video)
+    t0 = time.perf_counter()
+    occluder = BodyOccluder(body_model, body, cam, config.occluder_max_side, device=config.device)
+    if pre.get("masks"):
+        masks = load_object_masks(pre["masks"], T, W, H)
+        for t in range(T):
+            occluder.render(t)
+        sources["masks"] = "precomputed"
+    else:
+        seg = ObjectSegmenter(config.masks, prompt=sidecar.get("prompt"), frames=T)
+        masks = np.zeros((T, H, W), bool)
+        n = 0
+        for t, _, rgb in iter_frames(video_path):
+            if t >= T:
+                break
+            occluder.render(t)
+            occ = occluder.full(t) > 0
+            hands_px = _hand_pixels(body.hand_pos[t], K[t], E[t])
+            masks[t] = seg.update(rgb, occ, hands_px).mask
+            n += 1
+        if n < T:
+            raise InputError(f"{video_path}: decoded {n} frames, but the human stage has {T}")
+        sources["masks"] = "segmenter"
+    timings["masks_s"] = time.perf_counter() - t0
+    visible = masks.reshape(T, -1).sum(1) >= config.tracker.min_mask_px
+    if visible.mean() < config.min_visible_fraction:
+        raise NoObjectError(f"{video_path}: the object was found in {int(visible.sum())} of {T} frames "
+                            f"(need {config.min_visible_fraction:.0%}); give a prompt or precomputed masks in the sidecar")
+
+    # 4: depth
+    depth = None
+    if pre.get("depth"):
+        from hahoi_batch.fitting.depth import calibrate_depth
+
+        rel = load_depth_maps(pre["depth"], T, W, H)
+        frames = np.linspace(0, T - 1, min(T, 8)).round().astype(int)
+        body_d = np.stack([occluder.full(t) for t in frames])
+        cal = calibrate_depth(rel[frames], body_d)
+        depth = np.stack([cal.apply(d) for d in rel])
+        sources["depth"] = f"precomputed ({cal.kind} scale {cal.scale:.4g} shift {cal.shift:.4g}, residual {cal.residual_m:.3f} m)"
+
+    def occ(t):
+        return occluder.full(t)
+
+    # 1 (continued): the mesh
+    t0 = time.perf_counter()
+    mesh, mesh_info = canonical_mesh(sidecar, config)
+    sources["mesh"] = mesh_info["source"]
+    hands = body.hand_pos.astype(np.float64)
+    if mesh is None:
+        ref = _clean_frames(masks, occluder, config.primitive.frames)
+        mesh, fit_info = fit_primitive(mesh_info["kind"], masks, occ, K, E, hands, ref, config, depth_hint,
+                                       device=config.device, log=log)
+        mesh_info.update(fit_info)
+    timings["mesh_s"] = time.perf_counter() - t0
+
+    # 5: poses
+    t0 = time.perf_counter()
+    if pre.get("object_poses"):
+        result = _score_precomputed(load_object_poses(pre["object_poses"], T), mesh, masks, occ, K, E, depth, config)
+        sources["poses"] = "precomputed"
+    else:
+        result = _track(mesh, masks, occ, K, E, depth, hands, depth_hint, config, log)
+        sources["poses"] = "tracker"
+    timings["track_s"] = time.perf_counter() - t0
+
+    # 6: scale
+    scale = 1.0
+    if config.scale_mode == "estimate" or (config.scale_mode == "auto" and not mesh_info["metric"]):
+        t0 = time.perf_counter()
+        scale, reregistered = _estimate_scale(mesh, result, masks, occluder, occ, K, E, W, H, depth, hands, depth_hint, config)
+        timings["scale_s"] = time.perf_counter() - t0
+        mesh_info["scale_reregistered"] = reregistered
+        if scale != 1.0:
+            mesh = _scaled(mesh, scale)
+            if sources["poses"] == "tracker":
+                result = _track(mesh, masks, occ, K, E, depth, hands, depth_hint, config, log)
+    timings["frames"] = T
+    timings["track_fps"] = T / max(timings["track_s"], 1e-9)
+
+    track = ObjectTrack(pos=result.poses[:, :3].astype(np.float32), quat=rot.normalize(result.poses[:, 3:]).astype(np.float32),
+                        health=result.health.astype(np.float32), mode=result.mode.astype(np.int8))
+    qc = object_qc(mesh, track, visible)
+    qc.update(scale=scale, mesh_source=sources["mesh"], masks_source=sources["masks"], reregistrations=result.reregistrations)
+    sources["mesh_info"] = {k: v for k, v in mesh_info.items() if k != "source"}
+    return ObjectResult(mesh=mesh, track=track, visible=visible, qc=qc, timings=timings, sources=sources)
+
+
+def _clean_frames(masks, occluder: BodyOccluder, n: int) -> np.ndarray:
+    """Up to n frames for the primitive fit: the scale estimator's quality gates
+    (``select_reference_frames``) with the body as the occluder."""
+    from hahoi_batch.perception.object_scale import ScaleConfig, select_reference_frames
+
+    occ = np.stack([occluder.full(t) > 0 for t in range(len(masks))])
+    ref = select_reference_frames(masks, occ, ScaleConfig(reference_frames=n))
+    if len(ref) == 0:  # nothing passes the gates: the largest masks
+        ref = np.sort(np.argsort(masks.reshape(len(masks), -1).sum(1))[::-1][:n])
+    return ref
+
+
+def _scaled(mesh: ObjectMesh, s: float) -> ObjectMesh:
+    from hahoi_batch.structures import replace
+
+    return replace(mesh, vertices=(np.asarray(mesh.vertices) * np.float32(s)).astype(np.float32), scale=float(mesh.scale * s), hulls=[])
+
+
+def _track(mesh, masks, occ, K, E, depth, hands, depth_hint, config: ObjectConfig, log) -> TrackResult:
+    tracker = ObjectTracker(mesh, config.tracker, device=config.device)
+    for t in range(len(masks)):
+        tracker.update(masks[t], K[t], E[t], occ(t), None if depth is None else depth[t], float(depth_hint[t]), hands=hands[t])
+        if log and (t + 1) % 50 == 0:
+            f = tracker.frames[-1]
+            log(f"object: tracked {t + 1}/{len(masks)} frames (h {f.health:.2f}, {TRACKER_MODES[f.mode]})")
+    return tracker.finish()
+
+
+def _score_precomputed(cam_from_obj, mesh, masks, occ, K, E, depth, config: ObjectConfig) -> TrackResult:
+    """Precomputed camera_from_object poses (T, 4, 4) -> world poses, health from rendering them
+    against the masks; missing frames (NaN) and h <= reregister_at are interpolated."""
+    T = len(masks)
+    tracker = ObjectTracker(mesh, config.tracker, device=config.device)
+    poses = np.zeros((T, 7))
+    health = np.zeros(T)
+    iou = np.zeros(T)
+    frozen = np.zeros(T, bool)
+    for t in range(T):
+        M = cam_from_obj[t]
+        if not np.isfinite(M).all():
+            frozen[t] = True
+            poses[t, 6] = 1.0
+            continue
+        R = E[t][:, :3].T @ M[:3, :3]  # world_from_object = camera_to_world @ camera_from_object
+        p = E[t][:, :3].T @ (M[:3, 3] - E[t][:, 3])
+        poses[t] = np.concatenate([p, rot.from_matrix(R)])
+        if masks[t].sum() >= config.tracker.min_mask_px:
+            obs = tracker._crop(masks[t], K[t], E[t], poses[t][None], occ(t), None if depth is None else depth[t])
+            h, i, _ = tracker._score(poses[t][None], K[t], E[t], obs)
+            health[t], iou[t] = h[0], i[0]
+        frozen[t] = health[t] <= config.tracker.reregister_at
+    if frozen.all():
+        raise InputError("precomputed object poses: no frame agrees with the object masks (every health <= "
+                         f"{config.tracker.reregister_at})")
+    mode = np.where(health > config.tracker.healthy_above, HEALTHY, TRACKER_MODES.index("degraded")).astype(np.int8)
+    if config.tracker.interpolate:
+        poses = interpolate_frozen(poses, frozen)
+        mode[frozen] = INTERPOLATED
+    return TrackResult(poses=poses, health=health, mode=mode, iou=iou, reregistrations=0, rendered=tracker._rendered)
+
+
+def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H, depth, hands, depth_hint,
+                    config: ObjectConfig) -> tuple[float, bool]:
+    """s* over clean reference frames at the tracked poses; the re-registration registers those
+    frames again with the scaled mesh."""
+    from hahoi_batch.perception.object_scale import estimate_scale, select_reference_frames
+
+    occ_bool = np.stack([occluder.full(t) > 0 for t in range(len(masks))])
+    ref = select_reference_frames(masks, occ_bool, config.scale)
+    ref = ref[result.mode[ref] != INTERPOLATED]
+    if len(ref) == 0:
+        return 1.0, False
+
+    def reregister(s: float) -> np.ndarray:
+        tr = ObjectTracker(_scaled(mesh, s), config.tracker, device=config.device)
+        out = []
+        for t in ref:
+            tr.set_hands(hands[t])
+            out.append(tr.register(masks[t], K[t], E[t], occ(t), None if depth is None else depth[t], float(depth_hint[t]),
+                                   prior=result.poses[t])[0])
+        return np.stack(out)
+
+    est = estimate_scale(mesh, result.poses[ref], K[ref], E[ref], W, H, masks[ref], None if depth is None else depth[ref],
+                         config.scale, reregister=reregister, device=config.device)
+    return float(est.scale), bool(est.reregistered)
+
+
+# --- QC and tau0 --------------------------------------------------------------------------------
+
+
+def object_qc(mesh: ObjectMesh, track: ObjectTrack, visible: np.ndarray) -> dict:
+    """mean_health, reregistered_share, interpolated_share, visible_share, below_floor_max_m (the
+    deepest object vertex below z = 0 over the clip)."""
+    v = np.asarray(mesh.vertices, np.float64)
+    lowest = (rot.rotate(track.quat[:, None].astype(np.float64), v[None]) + track.pos[:, None])[..., 2].min(1)
+    mode = np.asarray(track.mode)
+    return {
+        "mean_health": float(np.mean(track.health)),
+        "reregistered_share": float(np.mean(mode == REREGISTER)),
+        "interpolated_share": float(np.mean(mode == INTERPOLATED)),
+        "visible_share": float(np.mean(visible)),
+        "below_floor_max_m": float(max(0.0, -lowest.min())),
+    }
+
+
+def proximity_contacts(body_model, body, mesh: ObjectMesh, track: ObjectTrack, distance: float = CONTACT_DISTANCE,
+                       per_part: int = 60) -> np.ndarray:
+    """(T, C) bool per contact part of the body model: one of the part's (subsampled) vertices is
+    within ``distance`` [m] of the object's surface (signed distance, ``geometry.metrics``)."""
+    from hahoi_batch.geometry.metrics import MeshSDF
+
+    part = np.asarray(body_model.part_of_vertex())
+    C = len(body_model.contact_parts)
+    sample = np.concatenate([np.flatnonzero(part == c)[:: max(1, int(np.sum(part == c)) // per_part)] for c in range(C)])
+    sdf = MeshSDF(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces))
+    radius = float(np.linalg.norm(np.abs(mesh.vertices).max(0)))
+    T = body.num_frames
+    out = np.zeros((T, C), bool)
+    for start in range(0, T, 32):
+        sl = slice(start, min(start + 32, T))
+        verts = body_model.forward(body.shape, body.root_pos[sl], body.joint_rot[sl], with_vertices=True).vertices[:, sample]
+        pos, quat = track.pos[sl].astype(np.float64), track.quat[sl].astype(np.float64)
+        near = np.linalg.norm(verts - pos[:, None], axis=-1) < radius + distance
+        f, i = np.nonzero(near)
+        if len(f) == 0:
+            continue
+        local = rot.rotate(rot.conjugate(quat[f]), verts[f, i] - pos[f])
+        touch = sdf(local) < distance
+        out[start + f[touch], part[sample[i[touch]]]] = True
+    return out
+
+
+def assemble_kinematic(human, obj: ObjectResult, body_model) -> Trajectory:
+    """tau0: the human stage's body and camera with the object stage's track, contacts by
+    proximity, frame indices and source times of the video."""
+    T = len(human.times)
+    return Trajectory(
+        kind="kinematic", frame_index=np.arange(T, dtype=np.int32), source_frame_index=np.arange(T, dtype=np.int32),
+        source_time=np.asarray(human.times, np.float64), body=human.body, object=obj.track, camera=human.camera,
+        contacts=proximity_contacts(body_model, human.body, obj.mesh, obj.track),
+    )
+
+
+__all__ = ["ObjectConfig", "ObjectResult", "NoObjectError", "reconstruct_object", "canonical_mesh", "fit_primitive",
+           "object_qc", "proximity_contacts", "assemble_kinematic", "BodyOccluder"]

@@ -1,0 +1,39 @@
+"""Typed config of the object stage (``stages.object``); the numbers of the seed paper live in the
+sub-configs (``ScaleConfig``, ``TrackerConfig``)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from hahoi_batch.configbase import StageConfig, Strict
+from hahoi_batch.perception.object_masks import ObjectMaskConfig
+from hahoi_batch.perception.object_scale import ScaleConfig
+from hahoi_batch.perception.object_tracker import TrackerConfig
+
+
+class PrimitiveConfig(Strict):
+    """The fitted primitive used when the sidecar names no template and no precomputed mesh."""
+
+    kind: Literal["auto", "box", "cylinder", "chair", "table"] = Field(
+        "auto", description="Primitive shape; auto: the sidecar's object.category when it is one, else box.")
+    factors: list[float] = Field([0.7, 0.85, 1.0, 1.2, 1.45], min_length=1,
+                                 description="Per-dimension factors tried by each sweep of the dimension search.")
+    sweeps: int = Field(2, ge=0, description="Coordinate-descent sweeps over the dimensions (0: keep the initial guess).")
+    frames: int = Field(4, ge=1, description="Clean frames the dimensions are fitted on.")
+
+
+class ObjectConfig(StageConfig):
+    """Object stage: masks, canonical mesh, metric scale, health-gated tracking."""
+
+    masks: ObjectMaskConfig = ObjectMaskConfig()
+    tracker: TrackerConfig = TrackerConfig()
+    scale: ScaleConfig = ScaleConfig()
+    scale_mode: Literal["auto", "estimate", "off"] = Field(
+        "auto", description="auto: estimate s* unless the mesh is metric (a template with template_unit, or a fitted primitive); "
+        "estimate: always; off: never (s = 1).")
+    primitive: PrimitiveConfig = PrimitiveConfig()
+    occluder_max_side: int = Field(320, ge=32, description="The fitted body's depth (the occluder) is rendered at most this large [px], then upsampled.")
+    device: str | None = Field(None, description="Warp device of the renderer (None: Warp's default, CUDA when present).")
+    min_visible_fraction: float = Field(0.1, ge=0, le=1, description="Fail the sequence when the object's mask is empty in more than 1 - this share of frames.")
