@@ -3,7 +3,8 @@
 A box looks the same after a half turn about any of its axes; a silhouette (or any image) cannot
 tell those poses apart, and neither can a simulator. :func:`symmetries` finds the rotations (about
 the object's centre) that map the mesh onto itself: candidates are the 24 rotations of the cube
-group in the mesh's principal-axis frame and turns in 10 degree steps about each principal axis;
+group and turns in 10 degree steps about each axis, in the object's own axes and in its principal
+axes;
 a candidate counts when the symmetric Chamfer distance between the mesh's surface samples and
 their rotated copy is within ``tolerance`` times the mesh's size of the distance between two
 independent sample sets of the same surface (the sampling's own noise).
@@ -45,15 +46,17 @@ def symmetries(vertices: np.ndarray, faces: np.ndarray, tolerance: float = 0.01,
     P = axes.T  # object frame <- principal frame
     if np.linalg.det(P) < 0:
         P[:, 2] *= -1
-    cands = [P @ g @ P.T for g in _cube_group()]
-    for k in range(3):
-        for a in np.deg2rad(np.arange(10, 360, 10)):
-            cands.append(rot.to_matrix(rot.from_axis_angle(P[:, k] * a)))
+    cands = []
+    for F in (np.eye(3), P):  # the object's own axes (primitives, most templates) and its principal axes
+        cands += [F @ g @ F.T for g in _cube_group()]
+        for k in range(3):
+            for a in np.deg2rad(np.arange(10, 360, 10)):
+                cands.append(rot.to_matrix(rot.from_axis_angle(F[:, k] * a)))
     size = float(np.linalg.norm(v.max(0) - v.min(0)))
     noise = chamfer_distance(pts, sample_surface(v, np.asarray(faces), samples, seed=1))
     keep = [np.eye(3)]
     for R in cands:
-        if np.allclose(R, np.eye(3), atol=1e-6):
+        if any(np.allclose(R, k, atol=1e-3) for k in keep):
             continue
         if chamfer_distance(pts, pts @ R.T) < noise + tolerance * size:
             keep.append(R)

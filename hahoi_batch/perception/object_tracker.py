@@ -23,8 +23,9 @@ Per frame:
 3. **mode** (``ModeMachine``): healthy when h > 0.20; degraded when 0.15 < h <= 0.20 (more
    refinement rounds); h <= 0.15 triggers a re-registration (``register``: a global search over
    many rendered rotation x placement hypotheses, the best few refined), at most once per
-   cooldown of 10 frames. A frame still at h <= 0.15 is frozen (pose held); frozen stretches are
-   finally interpolated between their healthy neighbours (position linearly, rotation by slerp)
+   cooldown of 10 frames. When the object comes back after frozen frames (e.g. fully hidden), the
+   first frame is also re-registered (cooldown permitting) and the better pose kept. A frame still
+   at h <= 0.15 is frozen (pose held); frozen stretches are finally interpolated between their healthy neighbours (position linearly, rotation by slerp)
    and marked ``interpolated``.
 
 Selection adds two physical terms (health itself is image evidence only): hypotheses that push the
@@ -67,8 +68,10 @@ class TrackerConfig(Strict):
     cooldown_frames: int = Field(10, ge=0, description="Frames after a re-registration before the next one (paper: 10).")
     interpolate: bool = Field(True, description="Interpolate frozen low-confidence stretches from healthy neighbours.")
     depth_sigma: float = Field(0.05, gt=0, description="Depth tolerance of h_depth [m].")
-    hypotheses: int = Field(40, ge=4, description="Pose hypotheses rendered per refinement round.")
-    rounds: int = Field(3, ge=1, description="Refinement rounds of a healthy frame.")
+    hypotheses: int = Field(64, ge=4, description="Pose hypotheses rendered per refinement round.")
+    rounds: int = Field(4, ge=1, description="Refinement rounds of a healthy frame.")
+    elites: int = Field(4, ge=1, description="Best poses kept between rounds; each round samples around them.")
+    motion_penalty: float = Field(0.001, ge=0, description="Score lost per degree and per cm away from the predicted pose (temporal prior).")
     degraded_rounds: int = Field(4, ge=0, description="Extra rounds of a degraded frame.")
     sigma_trans: float = Field(0.03, gt=0, description="Initial translation spread [m] (doubled along the viewing ray).")
     sigma_rot_deg: float = Field(8.0, gt=0, description="Initial rotation spread [deg].")
@@ -318,25 +321,42 @@ class ObjectTracker:
             cost = cost + c.support_penalty * 100.0 * np.maximum(0.0, gap - c.support_tolerance)
         return cost
 
-    def _refine(self, pose, K, E, obs, rounds: int, extra=()) -> tuple[np.ndarray, float, float]:
-        """Local search from ``pose`` (and ``extra`` candidate poses); -> (best pose, h, iou)."""
+    def _refine(self, pose, K, E, obs, rounds: int, extra=(), anchor: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
+        """Local search from ``pose`` (and ``extra`` candidate poses); -> (best pose, h, iou).
+        Each round samples around the ``elites`` best poses so far (a small cross-entropy search);
+        ``anchor`` (7,): the predicted pose, departures from which cost ``motion_penalty``."""
         c = self.config
         cand = np.vstack([pose[None], *[p[None] for p in extra]])
         h, iou, score = self._score(cand, K, E, obs)
-        i = int(np.argmax(score))
-        best, best_h, best_iou, best_s = cand[i], h[i], iou[i], score[i]
+        score = score - self._motion_cost(cand, anchor)
+        pool = [(score[i], h[i], iou[i], cand[i]) for i in range(len(cand))]
         cam = -E[:, :3].T @ E[:, 3]
         st, sr = c.sigma_trans, np.deg2rad(c.sigma_rot_deg)
         for _ in range(rounds):
-            ray = best[:3] - cam
-            ray = ray / max(np.linalg.norm(ray), 1e-9)
-            hyp = _perturb(best, c.hypotheses, st, sr, ray, self.rng)
+            pool.sort(key=lambda e: -e[0])
+            pool = pool[: c.elites]
+            per = max(1, c.hypotheses // len(pool))
+            hyp = []
+            for _, _, _, p in pool:
+                ray = p[:3] - cam
+                hyp.append(_perturb(p, per, st, sr, ray / max(np.linalg.norm(ray), 1e-9), self.rng))
+            hyp = np.vstack(hyp)
             h, iou, score = self._score(hyp, K, E, obs)
-            i = int(np.argmax(score))
-            if score[i] > best_s:
-                best, best_h, best_iou, best_s = hyp[i], h[i], iou[i], score[i]
+            score = score - self._motion_cost(hyp, anchor)
+            pool += [(score[i], h[i], iou[i], hyp[i]) for i in range(len(hyp))]
             st, sr = st * c.shrink, sr * c.shrink
-        return best, float(best_h), float(best_iou)
+        s_best, h_best, iou_best, best = max(pool, key=lambda e: e[0])
+        return best, float(h_best), float(iou_best)
+
+    def _motion_cost(self, poses: np.ndarray, anchor: np.ndarray | None) -> np.ndarray:
+        """(B,) score lost per degree of rotation and per centimetre away from the predicted pose:
+        among poses the silhouette cannot tell apart, the one that moved least wins."""
+        c = self.config
+        if anchor is None or c.motion_penalty == 0:
+            return np.zeros(len(poses))
+        deg = np.rad2deg(rot.angle_between(poses[:, 3:], np.broadcast_to(anchor[3:], (len(poses), 4))))
+        cm = 100.0 * np.linalg.norm(poses[:, :3] - anchor[:3], axis=1)
+        return c.motion_penalty * (deg + cm)
 
     def register(self, mask, K, E, occluder=None, depth=None, depth_hint: float | None = None,
                  prior: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
@@ -373,25 +393,33 @@ class ObjectTracker:
             d_floor = (-low - cam[2]) / ray[2]
             ok = d_floor > 0.1
             cand.append(np.column_stack([cam + d_floor[ok, None] * ray, quats[ok]]))
+        if prior is not None:
+            cand.append(np.asarray(prior, np.float64)[None])
         cand = np.vstack(cand)
-        obs = self._crop(mask, K, E, cand, occluder, depth)
+        # coarse: every candidate in one crop around the mask; fine: each of the best in a crop
+        # around the mask and itself (a wide crop would blur the comparison)
+        obs = self._crop(mask, K, E, cand[:0], occluder, depth)
         h, iou, score = self._score(cand, K, E, obs)
-        top = np.argsort(score)[::-1][: c.register_keep]
+        top = list(np.argsort(score)[::-1][: c.register_keep])
+        if prior is not None and len(cand) - 1 not in top:
+            top.append(len(cand) - 1)  # the prior is always refined: the object may not have moved far
         best = (None, -np.inf, 0.0, -np.inf)
         for i in top:
-            p, hh, ii = self._refine(cand[i], K, E, obs, c.rounds + c.degraded_rounds)
+            fine = self._crop(mask, K, E, cand[i][None], occluder, depth)
+            p, hh, ii = self._refine(cand[i], K, E, fine, c.rounds + c.degraded_rounds)
             s = hh - float(self._physics_cost(p[None])[0])
             if s > best[3]:
                 best = (p, hh, ii, s)
         return best[0], best[1], best[2]
 
     def _occluded_share(self, mask, occluder) -> float:
-        """Share of the mask's (grown) bounding box that the occluder covers: a rough correction
-        of the visible area for hidden parts."""
+        """Share of the mask's bounding box, grown by a quarter, that the occluder covers: a rough
+        correction of the visible area for hidden parts."""
         if occluder is None:
             return 0.0
         rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
-        box = occluder[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
+        gy, gx = (rows[-1] - rows[0]) // 4 + 2, (cols[-1] - cols[0]) // 4 + 2  # the box grown by a quarter
+        box = np.asarray(occluder)[max(rows[0] - gy, 0):rows[-1] + gy + 1, max(cols[0] - gx, 0):cols[-1] + gx + 1] > 0
         return float(min(box.mean(), 0.8))
 
     def _full_areas(self, poses, K, E, shape) -> np.ndarray:
@@ -449,11 +477,21 @@ class ObjectTracker:
                 pred[3:] = rot.normalize(rot.multiply(rot.multiply(b[3:], rot.conjugate(a[3:])), b[3:]))
                 extra.append(pred)
             obs = self._crop(mask, K, E, np.vstack([prev[None], *[e[None] for e in extra]]), occluder, depth)
-            pose, h, iou = self._refine(prev, K, E, obs, c.rounds, extra)
+            anchor = extra[0] if extra else prev
+            pose, h, iou = self._refine(prev, K, E, obs, c.rounds, extra, anchor=anchor)
+            reacquired = False
+            if self.frames and self.frames[-1].frozen and self.machine.cooldown_left == 0:
+                # the object is back after a frozen stretch: it may have moved anywhere meanwhile,
+                # so search globally too, whatever the local fit's health
+                p2, h2, i2 = self.register(mask, K, E, occluder, depth, depth_hint, prior=prev)
+                self.machine.reregistrations += 1
+                self.machine.cooldown_left = c.cooldown_frames
+                if h2 > h:
+                    pose, h, iou, reacquired = p2, h2, i2, True
             state = {"pose": pose, "iou": iou}
 
             def refine_more():
-                p, hh, ii = self._refine(state["pose"], K, E, obs, c.degraded_rounds)
+                p, hh, ii = self._refine(state["pose"], K, E, obs, c.degraded_rounds, anchor=anchor)
                 state.update(pose=p, iou=ii)
                 return hh
 
@@ -466,6 +504,8 @@ class ObjectTracker:
 
             mode, h, frozen = self.machine.step(h, refine_more, reregister)
             pose, iou = state["pose"], state["iou"]
+            if reacquired and mode == HEALTHY:
+                mode = REREGISTER
             if frozen:
                 pose = prev.copy()
         res = FrameResult(np.asarray(pose, np.float64), float(h), mode, bool(frozen), float(iou), self._rendered - before)

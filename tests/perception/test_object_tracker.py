@@ -1,0 +1,184 @@
+"""The object tracker: its health gate on scripted health values, interpolation of frozen
+stretches, and render-and-compare tracking of a rendered box, including recovery after the object
+is fully hidden for 20 frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hahoi_batch.geometry import rotations as rot
+from hahoi_batch.geometry.render import box_mesh
+from hahoi_batch.geometry.symmetry import rotation_error_deg, symmetries
+from hahoi_batch.perception.object_tracker import (
+    DEGRADED, HEALTHY, INTERPOLATED, REREGISTER, ModeMachine, ObjectTracker, TrackerConfig, interpolate_frozen,
+    rotation_grid, track,
+)
+from hahoi_batch.structures import ObjectMesh
+
+# --- the mode machine ---------------------------------------------------------------------------
+
+
+def _run(machine: ModeMachine, healths, more=None, rereg=None):
+    """Feed scripted healths; more/rereg: healths the callbacks return (default: unchanged)."""
+    out = []
+    for i, h in enumerate(healths):
+        calls = []
+        mode, hf, frozen = machine.step(
+            h,
+            lambda: calls.append("more") or (more[i] if more else h),
+            lambda: calls.append("rereg") or (rereg[i] if rereg else h),
+        )
+        out.append((mode, round(hf, 3), frozen, tuple(calls)))
+    return out
+
+
+def test_thresholds_pick_healthy_degraded_and_reregistration():
+    m = ModeMachine(TrackerConfig())
+    out = _run(m, [0.9, 0.201, 0.20, 0.151, 0.15], rereg=[0, 0, 0, 0, 0.8])
+    assert [o[0] for o in out] == [HEALTHY, HEALTHY, DEGRADED, DEGRADED, REREGISTER]
+    assert out[2][3] == ("more",) and out[3][3] == ("more",) and out[4][3] == ("rereg",)
+    assert out[4][1] == 0.8 and not out[4][2]  # the re-registration helped: not frozen
+    assert m.reregistrations == 1
+
+
+def test_cooldown_blocks_reregistration_for_ten_frames():
+    m = ModeMachine(TrackerConfig())
+    out = _run(m, [0.1] * 13)  # never gets better
+    calls = [o[3] for o in out]
+    assert calls[0] == ("rereg",)
+    assert all(c == ("more",) for c in calls[1:11])  # 10 frames of cooldown: more refinement only
+    assert calls[11] == ("rereg",) and calls[12] == ("more",)
+    assert all(o[2] for o in out)  # still bad after everything: frozen
+    assert m.reregistrations == 2
+
+
+def test_unobserved_frames_freeze_without_reregistering():
+    m = ModeMachine(TrackerConfig())
+    mode, h, frozen = m.step(0.0, lambda: pytest.fail("no refinement"), lambda: pytest.fail("no re-registration"), observed=False)
+    assert frozen and h == 0.0 and mode == DEGRADED and m.reregistrations == 0
+
+
+def test_interpolate_frozen_stretches_between_healthy_neighbours():
+    T = 7
+    poses = np.zeros((T, 7))
+    poses[:, 6] = 1.0
+    poses[:, 0] = np.arange(T, dtype=float)
+    q90 = rot.from_axis_angle(np.array([0.0, 0.0, np.pi / 2]))
+    poses[5:, 3:] = q90
+    frozen = np.array([True, False, False, True, True, False, True])
+    poses[frozen, 0] = 99.0  # held garbage
+    out = interpolate_frozen(poses, frozen)
+    assert out[0, 0] == 1.0 and out[6, 0] == 5.0  # held at the clip's ends
+    assert np.allclose(out[3:5, 0], [3.0, 4.0])  # linear between frames 2 and 5
+    half = rotation_error_deg(out[4:5, 3:], q90[None])[0]
+    assert half == pytest.approx(90.0 / 3, abs=0.5)  # slerp: 2/3 of the way from identity to 90 deg
+    assert np.array_equal(out[~frozen], poses[~frozen])
+
+
+def test_rotation_grid_covers_the_six_faces_up():
+    q = rotation_grid(4)
+    assert q.shape == (24, 4) and np.allclose(np.linalg.norm(q, axis=1), 1.0)
+    ups = rot.rotate(rot.conjugate(q), np.broadcast_to([0.0, 0.0, 1.0], (24, 3)))  # world up in the object frame
+    faces = {tuple(np.round(u).astype(int)) for u in ups}
+    assert len(faces) == 6
+
+
+# --- rendered tracking --------------------------------------------------------------------------
+
+W, H = 160, 120
+K = np.array([150.0, 150.0, W / 2, H / 2])
+
+
+def _camera() -> np.ndarray:
+    """world_to_camera (3, 4): 2.5 m in front of the origin (-y), 1 m up, looking at (0, 0, 0.3)."""
+    eye, target = np.array([0.0, -2.5, 1.0]), np.array([0.0, 0.0, 0.3])
+    z = (target - eye) / np.linalg.norm(target - eye)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])
+    return np.column_stack([R, -R @ eye])
+
+
+def _box() -> ObjectMesh:
+    v, f = box_mesh([0.20, 0.15, 0.10])  # half extents [m]
+    return ObjectMesh(vertices=v, faces=f, category="box")
+
+
+def _path(T: int) -> np.ndarray:
+    """(T, 7) a box lifted off the floor and turned while it rises."""
+    s = np.linspace(0, 1, T)
+    pos = np.stack([0.3 * s - 0.15, 0.1 * s, 0.10 + 0.6 * s], 1)
+    quat = rot.from_axis_angle(np.outer(0.8 * s, [0.0, 0.0, 1.0]) + np.outer(0.3 * s, [1.0, 0.0, 0.0]))
+    return np.column_stack([pos, quat])
+
+
+def _masks(mesh, poses, E):
+    from hahoi_batch.geometry.render import RenderMesh, render_silhouettes
+
+    r = render_silhouettes(RenderMesh(vertices=mesh.vertices, faces=mesh.faces), K, E, W, H, poses, device="cpu")
+    return r["silhouette"]
+
+
+@pytest.fixture(scope="module")
+def scene():
+    mesh, E = _box(), _camera()
+    T = 50
+    gt = _path(T)
+    return mesh, E, gt, _masks(mesh, gt, E)
+
+
+def _errors(res, gt, mesh):
+    terr = np.linalg.norm(res.poses[:, :3] - gt[:, :3], axis=1)
+    rerr = rotation_error_deg(res.poses[:, 3:], gt[:, 3:], symmetries(mesh.vertices, mesh.faces))
+    return terr, rerr
+
+
+def test_tracks_a_rendered_box(scene):
+    mesh, E, gt, masks = scene
+    T = len(gt)
+    res = track(mesh, masks, np.tile(K, (T, 1)), np.tile(E, (T, 1, 1)), config=TrackerConfig(seed=1))
+    terr, rerr = _errors(res, gt, mesh)
+    assert res.mode[0] == REREGISTER  # the first frame is found by the global search
+    assert np.median(terr) < 0.03 and np.median(rerr) < 5.0, (np.median(terr), np.median(rerr))
+    assert np.median(res.health) > 0.85 and (res.mode[1:] == HEALTHY).mean() > 0.9
+    assert res.poses.shape == (T, 7) and np.allclose(np.linalg.norm(res.poses[:, 3:], axis=1), 1.0)
+
+
+def test_recovers_within_15_frames_after_being_hidden_for_20(scene):
+    mesh, E, gt, masks = scene
+    T = len(gt)
+    hidden = masks.copy()
+    hidden[10:30] = False  # fully hidden while it keeps moving
+    res = track(mesh, hidden, np.tile(K, (T, 1)), np.tile(E, (T, 1, 1)), config=TrackerConfig(seed=2))
+    terr, rerr = _errors(res, gt, mesh)
+    assert (res.mode[10:30] == INTERPOLATED).all()  # frozen, then filled in from the neighbours
+    back = np.flatnonzero((terr[30:] < 0.05) & (rerr[30:] < 10.0))
+    assert len(back) and back[0] <= 15, (terr[30:], rerr[30:])
+    assert np.median(terr[30 + 15:]) < 0.05
+    assert np.median(terr[10:30]) < 0.15  # interpolation across the gap follows the real path roughly
+
+
+@pytest.mark.parametrize("kind", ["depth", "bool"])
+def test_occluder_excuses_hidden_pixels(scene, kind):
+    """A person 1.5 m from the camera hides the lower half of the object (2.5 m away). Given as
+    depth, the hidden half is excused only for poses behind the person, and the pose is found;
+    a bool occluder excuses any pose there (weaker: only the health is checked)."""
+    mesh, E, gt, masks = scene
+    t = 40
+    occ = np.zeros((H, W), bool)
+    ys, xs = np.nonzero(masks[t])
+    occ[int(np.median(ys)):, :] = True
+    occluder = np.where(occ, np.float32(1.5), np.float32(0.0)) if kind == "depth" else occ
+    tracker = ObjectTracker(mesh, TrackerConfig(seed=3))
+    pose, h, _ = tracker.register(masks[t] & ~occ, K, E, occluder=occluder, prior=gt[t - 5])
+    assert h > 0.6
+    if kind == "depth":
+        assert np.linalg.norm(pose[:3] - gt[t, :3]) < 0.06
+
+
+def test_register_rejects_an_empty_mask(scene):
+    mesh, E, _, _ = scene
+    with pytest.raises(ValueError, match="cannot register"):
+        ObjectTracker(mesh).register(np.zeros((H, W), bool), K, E)
