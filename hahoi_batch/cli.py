@@ -277,6 +277,47 @@ def _cmd_human(args) -> int:
     return 0
 
 
+def _cmd_object(args) -> int:
+    """Run the object stage on one video, after the human stage (given as its ``.npz`` from
+    ``hahoi-batch human``, or run here): metric mesh, world poses with health and mode per frame,
+    QC figures. Writes a typed ``.npz`` (``stages.object.ObjectResult``) and prints the QC as JSON."""
+    import json
+
+    from hahoi_batch import npz
+    from hahoi_batch.bodies import load_body
+    from hahoi_batch.perception.models import ModelsMissing
+    from hahoi_batch.stages.human import HumanConfig, HumanResult, reconstruct_human
+    from hahoi_batch.stages.ingest import InputError, read_sidecar, sidecar_intrinsics
+    from hahoi_batch.stages.object import ObjectConfig, reconstruct_object
+
+    video = Path(args.video)
+    if not video.is_file():
+        raise UsageError(f"{args.video}: no such file")
+    sidecar = Path(args.sidecar) if args.sidecar else Path(str(video) + ".json")
+    doc = {}
+    try:
+        if args.sidecar or sidecar.is_file():
+            doc = read_sidecar(sidecar)
+        body = load_body("anny")
+        if args.human:
+            human = npz.load(args.human, HumanResult)
+        else:
+            human = reconstruct_human(video, body, HumanConfig(), intrinsics=sidecar_intrinsics(doc),
+                                      keypoints_file=doc.get("precomputed", {}).get("keypoints"))
+        if args.prompt_box:
+            doc["prompt"] = {"frame": args.prompt_frame, "box": args.prompt_box}
+        log = (lambda line: print(line, file=sys.stderr)) if args.verbose else None
+        config = ObjectConfig(device=args.device)
+        result = reconstruct_object(video, human, body, doc, config, log=log)
+    except (InputError, ModelsMissing, OSError, ValueError) as e:
+        raise UsageError(str(e)) from e
+    out = Path(args.out) if args.out else Path(video.stem + ".object.npz")
+    npz.save(out, result)
+    print(json.dumps({"video": str(video), "out": str(out), "frames": len(result.visible), **result.qc,
+                      **{k: round(v, 3) for k, v in result.timings.items() if k != "frames"}}, default=str))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hahoi-batch", description="Convert videos of people handling objects into simulation-ready humanoid-object datasets.")
     from hahoi_batch import __version__
@@ -345,6 +386,17 @@ def build_parser() -> argparse.ArgumentParser:
     hu.add_argument("--no-hands", action="store_true", help="skip the hand models (faster; fingers stay at rest)")
     hu.add_argument("--verbose", action="store_true", help="print the fit's stage losses to stderr")
     hu.set_defaults(func=_cmd_human)
+
+    ob = sub.add_parser("object", help="run the object stage on one video: masks, metric mesh, health-gated 6-DoF tracking, QC")
+    ob.add_argument("video", help="video file")
+    ob.add_argument("--human", help="the human stage's result (.npz from 'hahoi-batch human'); default: run it here")
+    ob.add_argument("--out", help="output .npz (default: ./VIDEO_STEM.object.npz)")
+    ob.add_argument("--sidecar", help="sidecar JSON (default: VIDEO.json, when present): template, prompt, precomputed files")
+    ob.add_argument("--prompt-box", type=float, nargs=4, metavar=("X0", "Y0", "X1", "Y1"), help="the object's box [px] on --prompt-frame (overrides the sidecar's prompt)")
+    ob.add_argument("--prompt-frame", type=int, default=0, help="frame of --prompt-box (default 0)")
+    ob.add_argument("--device", help="Warp device of the renderer (default: CUDA when present, else cpu)")
+    ob.add_argument("--verbose", action="store_true", help="print progress to stderr")
+    ob.set_defaults(func=_cmd_object)
 
     ph = sub.add_parser("physics", help="project a dataset's kinematic trajectories through physics (PPO residual PD controller)")
     ph.add_argument("path", help="dataset root or one shard directory (shards/shard-NNNNN)")

@@ -19,8 +19,10 @@ Steps (``reconstruct_object``):
 5. **poses**: ``precomputed.object_poses`` (FoundationPose-style camera_from_object), scored with
    the tracker's health; else the health-gated render-and-compare tracker
    (``perception.object_tracker``).
-6. **scale** (``perception.object_scale``, paper numbers) when the mesh is not metric
-   (``scale_mode``), with one re-registration of the reference frames; a scale s* != 1 re-tracks.
+6. **scale** when the mesh is not metric (``scale_mode``): with a depth map the paper's estimator
+   (``perception.object_scale``: 13 scales, 8 reference frames, IoU x depth score, one
+   re-registration); without one, the same scales and frames scored by the tracker's objective
+   (the floor and hands are the metric cue, ``_estimate_scale``). A scale s* != 1 re-tracks.
 
 QC (``ObjectResult.qc``): mean health, share of frames re-registered / interpolated / with a
 visible mask, deepest object point below the floor [m], the mesh and mask sources, s*.
@@ -254,7 +256,8 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
         rel = load_depth_maps(pre["depth"], T, W, H)
         frames = np.linspace(0, T - 1, min(T, 8)).round().astype(int)
         body_d = np.stack([occluder.full(t) for t in frames])
-        cal = calibrate_depth(rel[frames], body_d)
+        # the body's rendered depth is the ruler, except where the object hides the body
+        cal = calibrate_depth(rel[frames], body_d, person_mask=~masks[frames])
         depth = np.stack([cal.apply(d) for d in rel])
         sources["depth"] = f"precomputed ({cal.kind} scale {cal.scale:.4g} shift {cal.shift:.4g}, residual {cal.residual_m:.3f} m)"
 
@@ -287,13 +290,18 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
     scale = 1.0
     if config.scale_mode == "estimate" or (config.scale_mode == "auto" and not mesh_info["metric"]):
         t0 = time.perf_counter()
-        scale, reregistered = _estimate_scale(mesh, result, masks, occluder, occ, K, E, W, H, depth, hands, depth_hint, config)
-        timings["scale_s"] = time.perf_counter() - t0
-        mesh_info["scale_reregistered"] = reregistered
-        if scale != 1.0:
-            mesh = _scaled(mesh, scale)
+        for _ in range(2):
+            # the tracked poses carry the old scale's compromise (between silhouette and depth or
+            # supports): one more round from the re-tracked poses moves s* the rest of the way
+            s, reregistered = _estimate_scale(mesh, result, masks, occluder, occ, K, E, W, H, depth, hands, depth_hint, config, log)
+            mesh_info["scale_reregistered"] = mesh_info.get("scale_reregistered", False) or reregistered
+            if s == 1.0:
+                break
+            scale *= s
+            mesh = _scaled(mesh, s)
             if sources["poses"] == "tracker":
                 result = _track(mesh, masks, occ, K, E, depth, hands, depth_hint, config, log)
+        timings["scale_s"] = time.perf_counter() - t0
     timings["frames"] = T
     timings["track_fps"] = T / max(timings["track_s"], 1e-9)
 
@@ -367,29 +375,74 @@ def _score_precomputed(cam_from_obj, mesh, masks, occ, K, E, depth, config: Obje
 
 
 def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H, depth, hands, depth_hint,
-                    config: ObjectConfig) -> tuple[float, bool]:
-    """s* over clean reference frames at the tracked poses; the re-registration registers those
-    frames again with the scaled mesh."""
+                    config: ObjectConfig, log=None) -> tuple[float, bool]:
+    """s* over clean reference frames. With a depth map: the paper's estimator
+    (``perception.object_scale``: IoU x depth agreement at the tracked poses, one re-registration
+    of the reference frames at s* when |s* - 1| is large). Without one a silhouette cannot tell a
+    large far object from a small near one, so each scale is scored by the tracker's full
+    objective instead: the tracked pose moved along its viewing ray so that the silhouette keeps
+    its size, refined, then IoU minus the floor / support terms (the floor and the hands are
+    metric); the median over the frames picks s*."""
     from hahoi_batch.perception.object_scale import estimate_scale, select_reference_frames
 
     occ_bool = np.stack([occluder.full(t) > 0 for t in range(len(masks))])
     ref = select_reference_frames(masks, occ_bool, config.scale)
     ref = ref[result.mode[ref] != INTERPOLATED]
-    if len(ref) == 0:
-        return 1.0, False
+    if len(ref) == 0:  # nothing passes the gates: the best-tracked frames
+        ref = np.sort(np.argsort(result.health)[::-1][: config.scale.reference_frames])
+    if log:
+        log(f"object scale: reference frames {ref.tolist()}")
+    if depth is None:
+        scales = np.linspace(config.scale.lo, config.scale.hi, config.scale.steps)
+        tcfg = config.tracker.model_copy(update={"rounds": 2})
+        scores = np.zeros((len(scales), len(ref)))
+        for i, s in enumerate(scales):
+            tr = ObjectTracker(_scaled(mesh, s), tcfg, device=config.device)
+            for j, t in enumerate(ref):
+                tr.set_hands(hands[t])
+                cam = -E[t][:, :3].T @ E[t][:, 3]
+                p = result.poses[t].copy()
+                p[:3] = cam + s * (p[:3] - cam)
+                obs = tr._crop(masks[t], K[t], E[t], p[None], occ(t), None)
+                best, h, _ = tr._refine(p, K[t], E[t], obs, tcfg.rounds)
+                scores[i, j] = h - float(tr._physics_cost(best[None])[0])
+        med = np.median(scores, axis=1)
+        if log:
+            log("object scale scores: " + ", ".join(f"{s:.2f}:{m:.3f}" for s, m in zip(scales, med)))
+        return float(scales[int(np.argmax(med))]), False
 
     def reregister(s: float) -> np.ndarray:
         tr = ObjectTracker(_scaled(mesh, s), config.tracker, device=config.device)
         out = []
         for t in ref:
             tr.set_hands(hands[t])
-            out.append(tr.register(masks[t], K[t], E[t], occ(t), None if depth is None else depth[t], float(depth_hint[t]),
-                                   prior=result.poses[t])[0])
+            out.append(tr.register(masks[t], K[t], E[t], occ(t), depth[t], float(depth_hint[t]), prior=result.poses[t])[0])
         return np.stack(out)
 
-    est = estimate_scale(mesh, result.poses[ref], K[ref], E[ref], W, H, masks[ref], None if depth is None else depth[ref],
-                         config.scale, reregister=reregister, device=config.device)
+    est = estimate_scale(mesh, _depth_aligned(mesh, result.poses[ref], K[ref], E[ref], W, H, masks[ref], depth[ref], config.device),
+                         K[ref], E[ref], W, H, masks[ref], depth[ref], config.scale, reregister=reregister, device=config.device)
     return float(est.scale), bool(est.reregistered)
+
+
+def _depth_aligned(mesh, poses, K, E, W, H, masks, depth, device=None) -> np.ndarray:
+    """Poses (N, 7) moved along their viewing rays so that the rendered object's median depth
+    matches the observed depth on the mask: depth places the object, the silhouette then tells the
+    scale (a tracker that balanced both at the wrong scale sits in between)."""
+    from hahoi_batch.geometry.render import RenderMesh, render_silhouettes
+
+    out = np.array(poses, np.float64)
+    m = RenderMesh(vertices=np.asarray(mesh.vertices, np.float32), faces=np.asarray(mesh.faces, np.int32))
+    r = render_silhouettes(m, K.astype(np.float32), E.astype(np.float32), W, H, out.astype(np.float32), device=device)
+    for n in range(len(out)):
+        both = r["silhouette"][n] & masks[n] & (depth[n] > 0)
+        if both.sum() < 20:
+            continue
+        dz = float(np.median(r["depth"][n][both] - depth[n][both]))
+        cam = -E[n][:, :3].T @ E[n][:, 3]
+        ray = out[n, :3] - cam
+        z = float((E[n][:, :3] @ out[n, :3] + E[n][:, 3])[2])
+        out[n, :3] = cam + ray * (1.0 - dz / max(z, 1e-6))  # scaling about the camera moves camera z by -dz
+    return out
 
 
 # --- QC and tau0 --------------------------------------------------------------------------------

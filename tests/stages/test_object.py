@@ -1,0 +1,129 @@
+"""The object stage on a rendered synthetic clip, with the ground-truth human as the anchor (so the
+figures are the object stage's own): default masks, precomputed masks / poses, scale estimation,
+failure without an object, and tau0 with contacts."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from hahoi_batch.geometry.symmetry import rotation_error_deg, symmetries
+from hahoi_batch.stages.human import HumanResult
+from hahoi_batch.stages.ingest import read_sidecar
+from hahoi_batch.stages.object import NoObjectError, ObjectConfig, assemble_kinematic, reconstruct_object
+from hahoi_batch.structures import TRACKER_MODES
+
+W, H, T = 240, 180, 36
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory, anny):
+    from hahoi_batch.synth.motion import SynthSpec, generate
+    from hahoi_batch.synth.video import render_sequence
+
+    seq = generate(SynthSpec.from_dict({"seed": 4, "motion": "lift", "object": "box", "frames": T, "width": W, "height": H}), anny)
+    r = render_sequence(seq, anny, tmp_path_factory.mktemp("objclip"), size=(W, H), camera="static", ground_truth=False)
+    traj = r.sequence.trajectories["kinematic"]
+    human = HumanResult(body=traj.body, camera=traj.camera, times=np.arange(T) / seq.fps,
+                        observed=np.ones(T, bool), stance=np.zeros((T, 4), bool))
+    return r, human, traj
+
+
+def _errors(result, traj, mesh):
+    terr = np.linalg.norm(result.track.pos - traj.object.pos, axis=1)
+    rerr = rotation_error_deg(result.track.quat, traj.object.quat, symmetries(mesh.vertices, mesh.faces))
+    return terr, rerr
+
+
+def test_template_and_default_masks(clip, anny):
+    r, human, traj = clip
+    res = reconstruct_object(r.video, human, anny, read_sidecar(r.sidecar), ObjectConfig())
+    assert res.sources["mesh"] == "template" and res.sources["masks"] == "segmenter" and res.qc["scale"] == 1.0
+    assert res.track.pos.shape == (T, 3) and res.track.quat.shape == (T, 4) and res.track.mode.dtype == np.int8
+    assert set(np.unique(res.track.mode)) <= set(range(len(TRACKER_MODES)))
+    terr, rerr = _errors(res, traj, r.sequence.mesh)
+    assert np.median(terr) < 0.10 and res.qc["visible_share"] > 0.7, (np.median(terr), res.qc)
+    assert res.qc["below_floor_max_m"] < 0.05
+    for key in ("mean_health", "reregistered_share", "interpolated_share", "visible_share", "below_floor_max_m"):
+        assert 0.0 <= res.qc[key] <= 1.0 or key == "below_floor_max_m"
+    json.dumps(res.qc)  # plain numbers, for the job report
+
+
+def test_precomputed_masks_track_within_targets(clip, anny):
+    r, human, traj = clip
+    sc = read_sidecar(r.sidecar)
+    sc["precomputed"] = {"masks": str(r.masks)}  # the renderer's exact masks, in its npz format
+    res = reconstruct_object(r.video, human, anny, sc, ObjectConfig())
+    assert res.sources["masks"] == "precomputed"
+    terr, rerr = _errors(res, traj, r.sequence.mesh)
+    # 240x180 px: coarser than the benchmark (docs/benchmarks.md), so the bar is lower here
+    assert np.median(terr) < 0.12 and np.median(rerr) < 10.0, (np.median(terr), np.median(rerr))
+    assert res.qc["mean_health"] > 0.8
+
+    tau0 = assemble_kinematic(human, res, anny)
+    assert tau0.kind == "kinematic" and tau0.contacts.shape == (T, len(anny.contact_parts))
+    hands = [i for i, p in enumerate(anny.contact_parts) if "hand" in p]
+    gt_hands = traj.contacts[:, hands].any(1)
+    ours = tau0.contacts[:, hands].any(1)
+    assert (ours == gt_hands).mean() > 0.7  # hands touch the box while lifting it
+
+
+def test_precomputed_poses_are_moved_into_the_world(clip, anny, tmp_path):
+    from hahoi_batch.geometry import rotations as rot
+
+    r, human, traj = clip
+    E = traj.camera.world_to_camera.astype(np.float64)
+    M = np.tile(np.eye(4), (T, 1, 1))
+    Rw = rot.to_matrix(traj.object.quat.astype(np.float64))
+    M[:, :3, :3] = E[:, :, :3] @ Rw
+    M[:, :3, 3] = np.einsum("tij,tj->ti", E[:, :, :3], traj.object.pos) + E[:, :, 3]
+    M[5:8] = np.nan  # frames the tool did not give: interpolated
+    np.save(tmp_path / "poses.npy", M)
+    sc = read_sidecar(r.sidecar)
+    sc["precomputed"] = {"object_poses": str(tmp_path / "poses.npy"), "masks": str(r.masks)}
+    res = reconstruct_object(r.video, human, anny, sc, ObjectConfig())
+    assert res.sources["poses"] == "precomputed"
+    ok = np.setdiff1d(np.arange(T), np.arange(5, 8))
+    assert np.allclose(res.track.pos[ok], traj.object.pos[ok], atol=1e-4)
+    assert (res.track.mode[5:8] == TRACKER_MODES.index("interpolated")).all()
+    assert np.median(res.track.health[ok]) > 0.9
+
+
+@pytest.mark.slow
+def test_scale_of_an_unscaled_mesh_is_estimated_with_relative_depth(clip, anny, tmp_path):
+    """An image-to-3D mesh comes at an arbitrary scale: here the true box 1.3x too large. A
+    relative depth map (the rendered depth under an unknown affine map, as MoGe-style tools give)
+    is calibrated to the human and drives the paper's estimator."""
+    import trimesh
+
+    from hahoi_batch.synth.video import load_depth
+
+    r, human, traj = clip
+    v = np.asarray(r.sequence.mesh.vertices) * 1.3
+    trimesh.Trimesh(v, r.sequence.mesh.faces).export(tmp_path / "big.ply")
+    d = load_depth(r.depth).astype(np.float32)
+    np.savez(tmp_path / "relative.npz", depth=np.where(d > 0, 0.4 * d + 0.7, 0).astype(np.float32))
+    sc = read_sidecar(r.sidecar)
+    del sc["object"]["template"]
+    sc["precomputed"] = {"object_mesh": str(tmp_path / "big.ply"), "masks": str(r.masks), "depth": str(tmp_path / "relative.npz")}
+    res = reconstruct_object(r.video, human, anny, sc, ObjectConfig())
+    assert res.sources["mesh"] == "precomputed" and res.sources["depth"].startswith("precomputed (affine scale 2.5")
+    step = 1.0 / 12  # 13 scales over [0.5, 1.5]
+    # the estimate moves the right way but stops short (about 2 steps at this size; see
+    # docs/benchmarks.md): the tracked poses keep part of the wrong scale's depth compromise
+    assert res.qc["scale"] < 1.0 and abs(res.qc["scale"] - 1 / 1.3) <= 2 * step, res.qc["scale"]
+
+
+def test_no_object_fails_clearly(clip, anny, tmp_path):
+    r, human, _ = clip
+    empty = tmp_path / "masks"
+    empty.mkdir()
+    import cv2
+
+    cv2.imwrite(str(empty / "000000.png"), np.zeros((H, W), np.uint8))
+    sc = read_sidecar(r.sidecar)
+    sc["precomputed"] = {"masks": str(empty)}
+    with pytest.raises(NoObjectError, match="object was found in 0 of"):
+        reconstruct_object(r.video, human, anny, sc, ObjectConfig())
