@@ -2,27 +2,47 @@
 
 Per frame the input is the RGB image, an *occluder* mask (the person: the fitted body model's
 rendered silhouette; its pixels are never object) and optionally the two hand positions. The
-object is found once (*initialisation*) and then *tracked* frame to frame:
+object is found once (*initialisation*) and then *tracked* frame to frame.
 
-* initialisation, with a sidecar prompt (``{"frame": i, "box": [x0, y0, x1, y1]}`` or
-  ``{"frame": i, "point": [x, y]}``): GrabCut on the prompt frame, seeded from the box (outside:
-  background; inside: probable object) or from a disc around the point;
-* initialisation without a prompt: a background model (per-pixel median of recent frames, the
-  camera motion compensated by background homographies), foreground = differs from it, is no
-  occluder and no shadow; the foreground component nearest a hand is the object (the object is
-  "what the hands reach"), once it is seen in ``confirm_frames`` consecutive frames at the same
-  place;
-* tracking: the previous frame's (amodal) mask is moved by the median Lucas-Kanade motion of
-  corners on the object (or the hands' motion when it has too few), and GrabCut runs on a crop
-  around it, downscaled to at most ``max_side``: the moved mask seeds probable object (its core
-  certain object), a band around it probable background, the rest of the crop and the occluder
-  certain background. The colour models (two 5-component GMMs) are carried from frame to frame.
-  Occluded parts of the object are remembered (amodal mask) so the object reappears where a hand
-  uncovers it; an object whose visible area collapses is *lost* and re-detected near the hands or
-  its last place by the colour model.
+Initialisation
 
-:func:`segment_object` runs a whole clip and, when the object is found after the first frame,
-also tracks it backwards from there to the start.
+* with a sidecar prompt ``{"frame": i, "box": [x0, y0, x1, y1]}``: one GrabCut iteration on a
+  crop around the box (outside: background; inside: probable object, its middle certain object;
+  more iterations let a two-tone texture's lighter tone drift into the background model);
+  ``{"frame": i, "point": [x, y]}``: a disc of probable object around the point in a window that
+  doubles while the object reaches its border (weaker than a box);
+* without a prompt, from the hands: the object is what the hands carry. Against an earlier frame
+  in which a hand was elsewhere, pixels next to the hand that are explained better moved by the
+  hand's motion than by the camera's (a background homography) form a candidate (shadows, and
+  pixels near the person now or then, are left out); a candidate seen in ``confirm_frames``
+  consecutive frames with a steady area is refined by GrabCut. An object that never moves with
+  the hands (a chair sat on) is not found.
+
+Tracking (each later frame)
+
+* the previous frame's amodal mask (visible + remembered occluded part) is moved by a similarity
+  fitted to Lucas-Kanade tracks of corners on the object (the hands' motion, or the last
+  velocity, when it has too few);
+* GrabCut (``iterations``) runs on a crop around it, downscaled to at most ``max_side`` px: the
+  moved mask is probable object (its core certain), a band around it probable background, the
+  rest and the occluder certain background. Occluder pixels get colours drawn from the crop's
+  background, or GrabCut would learn the person's colours as background (a red shirt, a red box);
+* pixels that look as they did a frame ago keep their label (object pixels moved by the object's
+  motion, background pixels beyond ``bg_lock`` px of the object and the person by the
+  background's): without this, GrabCut nibbles where the object's colours meet similar
+  background and absorbs adjacent shadows, and each error feeds the next frame's colour models;
+* the object colour model is learnt once, at the start (``fg_model="frozen"``); the background
+  model is re-learnt on each crop;
+* an object whose predicted visible part is under the occluder is *hidden* (empty mask, the
+  amodal mask moves with the hands); one whose visible area collapses is *lost* and re-detected
+  near its last place and the hands by the colour models.
+
+:func:`segment_object` runs a whole clip; when the object is found after the first frame (a
+prompt on a later frame, or a detection) it also tracks backwards from there to frame 0.
+
+Confidence per frame: the mean object posterior of the mask's pixels under the colour models
+times the area stability (visible area / predicted visible area, the smaller over the larger);
+0 for an empty mask.
 
 Shapes: images (H, W, 3) uint8 RGB, masks (H, W) bool, hands (2, 2) [px] (left, right; x, y;
 NaN when unknown). Units: pixels of the full-size frame unless a name says otherwise.
@@ -32,8 +52,6 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
-from typing import Sequence
-
 import cv2
 import numpy as np
 from pydantic import Field
@@ -65,13 +83,18 @@ class ObjectMaskConfig(Strict):
     point_window: float = Field(0.3, gt=0, le=1, description="A point prompt first searches a square of this share of the image's shorter side.")
     seed: int = Field(0, description="Seed of OpenCV's RNG before each GrabCut (its k-means), for reproducible masks.")
     # initialisation without a prompt
-    background_frames: int = Field(15, ge=3, description="Frames kept for the background median.")
-    background_stride: int = Field(3, ge=1, description="Every this many-th frame enters the background buffer.")
-    detect_side: int = Field(320, ge=32, description="Background model and detection run at most this longest side [px].")
-    diff_threshold: float = Field(30.0, gt=0, description="Foreground: colour distance to the background above this [0-255 RGB units].")
-    hand_reach: float = Field(0.06, gt=0, description="A foreground component counts when it is within this share of the image diagonal of a hand.")
-    confirm_frames: int = Field(3, ge=1, description="A detection without a prompt is accepted after this many consecutive agreeing frames.")
-    min_detect_area: float = Field(0.0005, gt=0, description="Smallest detected object [share of the image area].")
+    detect_side: int = Field(240, ge=32, description="Detection runs at most this longest side [px].")
+    history_frames: int = Field(30, ge=2, description="Frames back the detector may look for a frame in which the hands were elsewhere.")
+    min_hand_motion: float = Field(0.02, gt=0, description="A hand must have moved this far since that frame [share of the image diagonal].")
+    hand_reach: float = Field(0.06, gt=0, description="A candidate must come this close to a hand [share of the image diagonal].")
+    confirm_frames: int = Field(5, ge=2, description="A detection is accepted after this many consecutive frames with a candidate of steady area.")
+    motion_threshold: float = Field(8.0, gt=0, description="A carried pixel differs from the camera-motion-compensated earlier frame by more than this (5x5 mean) [0-255 RGB units].")
+    max_detect_area: float = Field(0.25, gt=0, le=1, description="Largest detected object [share of the image area].")
+    refine_window: float = Field(1.0, gt=0, description="A detection is refined by GrabCut in a window this much larger on each side [share of its size].")
+    refine_grow: float = Field(0.15, ge=0, description="The detection grown by this much is probable object [share of its size].")
+    refine_iterations: int = Field(4, ge=1, description="GrabCut iterations refining a detection.")
+    occluder_margin: float = Field(0.0075, ge=0, description="Detection ignores pixels this close to the occluder (its edge colours bleed; a fitted silhouette is off by a few pixels) [share of the image diagonal].")
+    min_detect_area: float = Field(0.001, gt=0, description="Smallest detected object [share of the image area].")
 
 
 @dataclass
@@ -162,12 +185,28 @@ def validate_prompt(prompt: dict, width: int, height: int, frames: int | None = 
 # --- small helpers -----------------------------------------------------------------------------
 
 
+@dataclass
+class _Seen:
+    """The last frame the object was seen in: rgb (H, W, 3), gray (H, W), its visible mask and
+    the occluder (H, W) bool, and motion: the (2, 3) affine map of the object since then (the
+    identity unless it has been hidden since)."""
+
+    rgb: np.ndarray
+    gray: np.ndarray
+    visible: np.ndarray
+    occ: np.ndarray
+    motion: np.ndarray
+
+
+def _compose(second: np.ndarray, first: np.ndarray) -> np.ndarray:
+    """The (2, 3) affine map ``first`` then ``second``."""
+    return np.concatenate([second[:, :2] @ first[:, :2], (second[:, :2] @ first[:, 2] + second[:, 2])[:, None]], 1)
+
+
 def _bbox(mask: np.ndarray) -> tuple[int, int, int, int] | None:
     """(x0, y0, x1, y1) end exclusive of a bool mask, None when empty."""
-    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
-    if len(rows) == 0:
-        return None
-    return int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1
+    x, y, w, h = cv2.boundingRect(np.ascontiguousarray(mask).view(np.uint8))
+    return None if w == 0 else (x, y, x + w, y + h)
 
 
 def _grow(box, pad: float, width: int, height: int) -> tuple[int, int, int, int]:
@@ -179,6 +218,21 @@ def _grow(box, pad: float, width: int, height: int) -> tuple[int, int, int, int]
 def _disc(radius: float) -> np.ndarray:
     r = max(1, int(round(radius)))
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+
+def _erode(mask: np.ndarray, radius: float) -> np.ndarray:
+    """bool mask eroded by a disc of ``radius`` [px] (distance transform: linear time in any radius)."""
+    if radius < 0.5:
+        return mask.copy()
+    m = np.pad(mask, 1).view(np.uint8)  # the image border is not background
+    return cv2.distanceTransform(m, cv2.DIST_L2, 3)[1:-1, 1:-1] > radius
+
+
+def _dilate(mask: np.ndarray, radius: float) -> np.ndarray:
+    """bool mask dilated by a disc of ``radius`` [px]."""
+    if radius < 0.5:
+        return mask.copy()
+    return cv2.distanceTransform((~mask).view(np.uint8), cv2.DIST_L2, 3) <= radius
 
 
 def _warp(mask: np.ndarray, A: np.ndarray) -> np.ndarray:
@@ -220,13 +274,34 @@ def _fg_probability(bgd: np.ndarray, fgd: np.ndarray, pixels: np.ndarray) -> np.
     return 1.0 / (1.0 + np.exp(np.clip(d, -50, 50)))
 
 
-def _hands_array(hands, valid_shape=(2, 2)) -> np.ndarray | None:
+def _no_hands(hands) -> bool:
+    """True when no hand position is given (None or all NaN)."""
+    return hands is None or not np.any(np.all(np.isfinite(np.asarray(hands, np.float64).reshape(-1, 2)), 1))
+
+
+def _hands_array(hands) -> np.ndarray | None:
     """Valid hand positions (N, 2) [px] or None."""
     if hands is None:
         return None
     h = np.asarray(hands, np.float64).reshape(-1, 2)
     h = h[np.all(np.isfinite(h), 1)]
     return h if len(h) else None
+
+
+def _homography(cur: np.ndarray, ref: np.ndarray, occluder: np.ndarray) -> np.ndarray:
+    """(3, 3) homography [px] taking points of gray image ``cur`` to ``ref`` (h, w) uint8, fitted
+    (RANSAC) to Lucas-Kanade tracks of corners off the occluder (h, w) bool (the background: the
+    camera's motion); identity with too few tracks."""
+    keep = np.where(cv2.dilate(occluder.view(np.uint8), _disc(3)) > 0, 0, 255).astype(np.uint8)
+    pts = cv2.goodFeaturesToTrack(cur, 200, 0.01, 5, mask=keep)
+    if pts is None or len(pts) < 10:
+        return np.eye(3)
+    nxt, st, _ = cv2.calcOpticalFlowPyrLK(cur, ref, pts, None, winSize=(15, 15), maxLevel=3)
+    ok = st.ravel() == 1
+    if ok.sum() < 10:
+        return np.eye(3)
+    Hm, inl = cv2.findHomography(pts[ok], nxt[ok], cv2.RANSAC, 1.0)
+    return Hm if Hm is not None and inl.sum() >= 10 else np.eye(3)
 
 
 def _box_distance(box, points: np.ndarray) -> np.ndarray:
@@ -237,64 +312,6 @@ def _box_distance(box, points: np.ndarray) -> np.ndarray:
     return np.hypot(dx, dy)
 
 
-# --- background model (initialisation without a prompt) ---------------------------------------
-
-
-class _Background:
-    """Per-pixel median of recent frames at a working size, with the camera motion compensated:
-    each buffered frame keeps its homography to the current frame (chained from background
-    Lucas-Kanade corner tracks, RANSAC), and is warped into the current frame for the median."""
-
-    def __init__(self, config: ObjectMaskConfig):
-        self.c = config
-        self.frames: deque = deque(maxlen=config.background_frames)  # (image float32 with NaN on occluder, H_to_current)
-        self.prev_gray: np.ndarray | None = None
-        self.count = 0
-
-    def update(self, small: np.ndarray, occluder: np.ndarray) -> None:
-        """Next frame: small (h, w, 3) uint8 working image, occluder (h, w) bool."""
-        gray = cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
-        if self.prev_gray is not None:
-            H = self._homography(self.prev_gray, gray, self.prev_occ)
-            self.frames = deque(((f, H @ h) for f, h in self.frames), maxlen=self.c.background_frames)
-        if self.count % self.c.background_stride == 0:
-            img = small.astype(np.float32)
-            img[occluder] = np.nan  # the person hides the background: left out of the median
-            self.frames.append((img, np.eye(3)))
-        self.prev_gray, self.prev_occ = gray, occluder
-        self.count += 1
-
-    @staticmethod
-    def _homography(prev: np.ndarray, cur: np.ndarray, occluder: np.ndarray) -> np.ndarray:
-        keep = np.where(cv2.dilate(occluder.view(np.uint8), _disc(4)) > 0, 0, 255).astype(np.uint8)
-        pts = cv2.goodFeaturesToTrack(prev, 200, 0.01, 6, mask=keep)
-        if pts is None or len(pts) < 8:
-            return np.eye(3)
-        nxt, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, pts, None, winSize=(15, 15), maxLevel=2)
-        ok = st.ravel() == 1
-        if ok.sum() < 8:
-            return np.eye(3)
-        H, inl = cv2.findHomography(pts[ok], nxt[ok], cv2.RANSAC, 1.5)
-        return H if H is not None and inl.sum() >= 8 else np.eye(3)
-
-    def model(self) -> np.ndarray | None:
-        """(h, w, 3) float32 median background in the current frame (NaN: never seen), or None
-        before enough frames."""
-        if len(self.frames) < 3:
-            return None
-        h, w = self.prev_gray.shape
-        stack = np.stack([
-            f if np.allclose(H, np.eye(3), atol=1e-3) else cv2.warpPerspective(f, H, (w, h), flags=cv2.INTER_LINEAR, borderValue=np.nan)
-            for f, H in self.frames
-        ])
-        with np.errstate(all="ignore"):
-            import warnings
-
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                return np.nanmedian(stack, axis=0)
-
-
 # --- the segmenter -----------------------------------------------------------------------------
 
 
@@ -302,8 +319,9 @@ class ObjectSegmenter:
     """Streams frames in order through :meth:`update` and returns each frame's object mask.
 
     prompt: a sidecar prompt (see :func:`validate_prompt`) or None (the object is found from the
-    background model and the hands). frames: the clip length when known (checks the prompt's
-    frame). Frames before a prompt's frame, and before a detection without one, get empty masks.
+    hands' motion). frames: the clip length when known (checks the prompt's frame). Frames before
+    a prompt's frame, and before a detection without one, get empty masks (:func:`segment_object`
+    fills them by tracking backwards).
     """
 
     def __init__(self, config: ObjectMaskConfig | None = None, prompt: dict | None = None, frames: int | None = None):
@@ -319,10 +337,12 @@ class ObjectSegmenter:
         self._amodal: np.ndarray | None = None  # (H, W) bool: visible + remembered occluded object pixels
         self._visible: np.ndarray | None = None
         self._area = 0.0  # last visible area [px]
+        self._area_ref = 0.0  # running mean of the visible area [px], for re-detection
+        self._ref: _Seen | None = None
         self._velocity = np.zeros(2)
         self._prev_gray = None
         self._prev_hands = None
-        self._background: _Background | None = None
+        self._history: deque = deque(maxlen=self.config.history_frames)  # (gray, occluder, hands) at the detection size
         self._candidates: deque = deque()
         self._size = None
         self._rng = np.random.default_rng(0)  # occluder fill colours (reproducible)
@@ -359,7 +379,7 @@ class ObjectSegmenter:
                 conf = self._start(rgb, occ, mask)
         else:
             conf = self._track(rgb, gray, occ, hand_pts)
-        self._prev_gray, self._prev_rgb, self._prev_occ, self._prev_hands = gray, rgb, occ, hand_pts
+        self._prev_gray, self._prev_hands = gray, hand_pts
         self.t += 1
         vis = self._visible if self.state == "tracking" and self._visible is not None else np.zeros((H, W), bool)
         return ObjectMaskFrame(vis, float(conf) if vis.any() else 0.0, self.state)
@@ -368,13 +388,15 @@ class ObjectSegmenter:
 
     def _grabcut(self, rgb: np.ndarray, seeds: np.ndarray, box, side: int, iterations: int, init: bool,
                  occ: np.ndarray | None = None) -> np.ndarray | None:
-        """GrabCut on the crop ``box`` of ``rgb`` with full-size seeds (GC_* labels, (H, W)
-        uint8) downscaled to at most ``side``; returns the full-size bool object mask or None when
-        the seeds lack object or background pixels."""
+        """GrabCut on the crop ``box`` of ``rgb`` downscaled to at most ``side``, with seeds (GC_*
+        labels, uint8) and occluder (bool) of the full frame (H, W) or of the crop only; returns
+        the bool object mask of the same extent, or None when the seeds lack object or
+        background pixels (or ``iterations`` is 0: the colour models are only learnt)."""
         x0, y0, x1, y1 = box
         w, h = x1 - x0, y1 - y0
         s = min(1.0, side / max(w, h))
-        crop, lab = rgb[y0:y1, x0:x1], seeds[y0:y1, x0:x1]
+        local = seeds.shape == (h, w) != rgb.shape[:2]  # seeds (and occ) given for the crop only
+        crop, lab = rgb[y0:y1, x0:x1], (seeds if local else seeds[y0:y1, x0:x1])
         if s < 1:
             size = (max(1, round(w * s)), max(1, round(h * s)))
             crop = cv2.resize(crop, size, interpolation=cv2.INTER_AREA)
@@ -387,7 +409,7 @@ class ObjectSegmenter:
             # GrabCut learns its background colours from every background-labelled pixel: the
             # occluder's (a red shirt by a red box) would teach it the object's colours. Its pixels
             # get colours drawn from the crop's real background instead.
-            o = occ[y0:y1, x0:x1]
+            o = occ if local else occ[y0:y1, x0:x1]
             if s < 1:
                 o = cv2.resize(o.view(np.uint8), crop.shape[1::-1], interpolation=cv2.INTER_NEAREST) > 0
             free = (lab == cv2.GC_BGD) | (lab == cv2.GC_PR_BGD)
@@ -409,6 +431,8 @@ class ObjectSegmenter:
         obj = ((lab == cv2.GC_FGD) | (lab == cv2.GC_PR_FGD)).astype(np.uint8)
         if s < 1:
             obj = cv2.resize(obj * 255, (w, h), interpolation=cv2.INTER_LINEAR) > 127
+        if local:
+            return obj.astype(bool)
         out = np.zeros(seeds.shape, bool)
         out[y0:y1, x0:x1] = obj
         return out
@@ -428,13 +452,13 @@ class ObjectSegmenter:
             seeds[occ] = cv2.GC_BGD
             crop = _grow(p.box, 0.25 * max(x1 - x0, y1 - y0) + 4, W, H)
             return self._grabcut(rgb, seeds, crop, c.init_max_side, c.init_iterations, True, occ)
-        # point: a disc of probable object around it; grow the window while the object reaches its border
+        # point: a disc of probable object around it, its middle certain; the window doubles while
+        # the object reaches its border
         x, y = p.point
         half = 0.5 * c.point_window * min(H, W)
         for _ in range(3):
-            box = _grow((int(x), int(y), int(x) + 1, int(y) + 1), half, W, H)
+            box = bx0, by0, bx1, by1 = _grow((int(x), int(y), int(x) + 1, int(y) + 1), half, W, H)
             seeds = np.full((H, W), cv2.GC_BGD, np.uint8)
-            bx0, by0, bx1, by1 = box
             seeds[by0 + 1:by1 - 1, bx0 + 1:bx1 - 1] = cv2.GC_PR_BGD
             cv2.circle(seeds, (int(x), int(y)), max(2, int(half / 3)), cv2.GC_PR_FGD, -1)
             cv2.circle(seeds, (int(x), int(y)), max(1, int(half / 10)), cv2.GC_FGD, -1)
@@ -442,12 +466,12 @@ class ObjectSegmenter:
             mask = self._grabcut(rgb, seeds, box, c.init_max_side, c.init_iterations, True, occ)
             if mask is None:
                 return None
-            n, labels = cv2.connectedComponents(mask.view(np.uint8))
-            mask = labels == labels[int(y), int(x)] if mask[int(y), int(x)] else mask
+            _, labels = cv2.connectedComponents(mask.view(np.uint8))
+            if mask[int(y), int(x)]:
+                mask = labels == labels[int(y), int(x)]
             b = _bbox(mask)
-            touches = b is not None and ((b[0] <= bx0 + 1 and bx0 > 0) or (b[1] <= by0 + 1 and by0 > 0)
-                                         or (b[2] >= bx1 - 1 and bx1 < W) or (b[3] >= by1 - 1 and by1 < H))
-            if not touches:
+            if b is None or not ((b[0] <= bx0 + 1 and bx0 > 0) or (b[1] <= by0 + 1 and by0 > 0)
+                                 or (b[2] >= bx1 - 1 and bx1 < W) or (b[3] >= by1 - 1 and by1 < H)):
                 break
             half *= 2
         return mask
@@ -460,7 +484,7 @@ class ObjectSegmenter:
             self.state = "lost" if self.prompt is not None else "waiting"
             return 0.0
         self._learn(rgb, occ, mask)
-        self._set(mask, occ)
+        self._set(rgb, occ, mask)
         self.state = "tracking"
         return 1.0
 
@@ -478,11 +502,14 @@ class ObjectSegmenter:
         self._grabcut(rgb, seeds, box, self.config.init_max_side, 0, True, occ)
         self._fgd0 = self._fgd.copy()
 
-    def _set(self, visible: np.ndarray, occ: np.ndarray, predicted: np.ndarray | None = None) -> None:
-        """Accept this frame's visible mask; the amodal mask adds the predicted object pixels the
-        occluder hides now (uncovered later, they seed the object again)."""
+    def _set(self, rgb, occ: np.ndarray, visible: np.ndarray, predicted: np.ndarray | None = None) -> None:
+        """Accept this frame's visible mask (it becomes the reference of the next frame's label
+        locks); the amodal mask adds the predicted object pixels the occluder hides now
+        (uncovered later, they seed the object again)."""
+        self._ref = _Seen(rgb, cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), visible, occ, np.float64([[1, 0, 0], [0, 1, 0]]))
         self._visible = visible
         self._area = float(np.count_nonzero(visible))
+        self._area_ref = self._area if self._area_ref == 0 else 0.9 * self._area_ref + 0.1 * self._area
         if predicted is None or not self.config.remember_hidden:
             self._amodal = visible.copy()
         else:
@@ -542,13 +569,14 @@ class ObjectSegmenter:
         return np.float64([[1, 0, self._velocity[0]], [0, 1, self._velocity[1]]])
 
     def _bg_motion(self, gray, occ, box, pred) -> np.ndarray:
-        """(2, 3) similarity [px] of the background around the object from the last frame
+        """(2, 3) similarity [px] of the background around the object from the reference frame
         (Lucas-Kanade tracks of corners in ``box`` off the object and the occluder, RANSAC);
         identity when there are too few."""
         x0, y0, x1, y1 = box
-        away = ~(self._visible | pred | self._prev_occ | occ)[y0:y1, x0:x1]
-        away = cv2.erode(away.view(np.uint8), _disc(2))
-        a, c = self._prev_gray[y0:y1, x0:x1], gray[y0:y1, x0:x1]
+        sl = np.s_[y0:y1, x0:x1]
+        ref = self._ref
+        away = _erode(~(ref.visible[sl] | pred[sl] | ref.occ[sl] | occ[sl]), 2).view(np.uint8)
+        a, c = ref.gray[y0:y1, x0:x1], gray[y0:y1, x0:x1]
         pts = cv2.goodFeaturesToTrack(a, 40, 0.01, 3, mask=away)
         identity = np.float64([[1, 0, 0], [0, 1, 0]])
         if pts is None or len(pts) < 6:
@@ -583,61 +611,65 @@ class ObjectSegmenter:
         if b is None:  # moved out of the image
             self.state, self._visible = "lost", None
             return 0.0
+        since_ref = _compose(A, self._ref.motion)  # the object's motion since it was last seen
         pred_area = np.count_nonzero(pred & ~occ)
         if pred_area < c.min_area:  # behind the occluder: keep the amodal mask, show nothing
             self._amodal, self._visible, self._area = pred, None, 0.0
+            self._ref.motion = since_ref
             self.state = "hidden"
             return 0.0
         L = max(b[2] - b[0], b[3] - b[1])
         band = max(c.min_band, c.band * L)
         x0, y0, x1, y1 = box = _grow(b, 2 * band, W, H)
         scale = min(1.0, c.max_side / max(x1 - x0, y1 - y0))
-        sub = np.ascontiguousarray(pred[y0:y1, x0:x1]).view(np.uint8)
-        seeds = np.full((H, W), cv2.GC_BGD, np.uint8)
-        crop = seeds[y0:y1, x0:x1]
-        crop[cv2.dilate(sub, _disc(band)) > 0] = cv2.GC_PR_BGD
-        crop[sub > 0] = cv2.GC_PR_FGD
+        sub, occ_c = pred[y0:y1, x0:x1], occ[y0:y1, x0:x1]
+        crop = np.full(sub.shape, cv2.GC_BGD, np.uint8)  # seeds of the crop
+        crop[_dilate(sub, band)] = cv2.GC_PR_BGD
+        crop[sub] = cv2.GC_PR_FGD
         if c.core > 0:
-            crop[cv2.erode(sub, _disc(max(c.core * L, 2 / scale))) > 0] = cv2.GC_FGD
-        if self._visible is not None and c.same_threshold > 0:
-            # Pixels that look as they did a frame ago keep their label: object pixels moved by the
-            # object's motion A, background pixels by the background's B. GrabCut alone would
-            # nibble at an edge where the object's colours meet similar background, or absorb an
-            # adjacent shadow, and each such error would feed the next frame's colour models.
+            crop[_erode(sub, max(c.core * L, 2 / scale))] = cv2.GC_FGD
+        if c.same_threshold > 0:
+            # Pixels that look as they did when the object was last seen (the last frame, or the
+            # last before it was hidden) keep their label: object pixels moved by the object's
+            # motion, background pixels by the background's. GrabCut alone would nibble where the
+            # object's colours meet similar background, or absorb an adjacent shadow, and each
+            # such error would feed the next frame's colour models.
             cw, ch = x1 - x0, y1 - y0
             cur = rgb[y0:y1, x0:x1].astype(np.int16)
-            thin = _disc(max(1, 1 / scale))
-            Bm = self._bg_motion(gray, occ, box, pred)
-            locks = [(A, cv2.GC_FGD, self._visible)]
-            if c.bg_lock >= 0:
-                near = cv2.dilate((self._visible | self._prev_occ).view(np.uint8), _disc(c.bg_lock)) if c.bg_lock > 0 else (self._visible | self._prev_occ)
-                locks.append((Bm, cv2.GC_BGD, ~(near > 0)))
+            ref = self._ref
+            locks = [(since_ref, cv2.GC_FGD, ref.visible)]
+            if c.bg_lock >= 0:  # background: away from the object and the person, by bg_lock px
+                locks.append((self._bg_motion(gray, occ, box, pred), cv2.GC_BGD, ref.visible | ref.occ))
             for M, label, was in locks:
                 M = M.copy()
                 M[:, 2] -= (x0, y0)
-                was_c = cv2.warpAffine(np.ascontiguousarray(was).view(np.uint8), M, (cw, ch), flags=cv2.INTER_NEAREST)
-                then = cv2.warpAffine(self._prev_rgb, M, (cw, ch), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+                was_c = cv2.warpAffine(was.view(np.uint8), M, (cw, ch), flags=cv2.INTER_NEAREST) > 0
+                if label == cv2.GC_BGD:
+                    was_c = ~_dilate(was_c, c.bg_lock)
+                then = cv2.warpAffine(ref.rgb, M, (cw, ch), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
                 same = np.abs(cur - then).max(2) < c.same_threshold
-                keep = cv2.erode(((was_c > 0) & same).view(np.uint8), thin) > 0
+                keep = _erode(was_c & same, max(1, 1 / scale))
                 if label == cv2.GC_BGD:
                     crop[keep & (crop == cv2.GC_FGD)] = cv2.GC_PR_FGD  # both (uniform colours): undecided
                     crop[keep & (crop != cv2.GC_FGD) & (crop != cv2.GC_PR_FGD)] = cv2.GC_BGD
                 else:
                     crop[keep] = cv2.GC_FGD
-        seeds[occ] = cv2.GC_BGD
-        out = self._grabcut(rgb, seeds, box, c.max_side, c.iterations, False, occ)
-        if out is None:
+        crop[occ_c] = cv2.GC_BGD
+        out_c = self._grabcut(rgb, crop, box, c.max_side, c.iterations, False, occ_c)
+        if out_c is None:
             self.state, self._visible = "lost", None
             return 0.0
-        out = self._keep_connected(out & ~occ, pred)
-        area = np.count_nonzero(out)
+        out_c = self._keep_connected(out_c & ~occ_c, sub)
+        area = np.count_nonzero(out_c)
         if area < max(c.min_area, c.lost_ratio * pred_area):
             self.state, self._visible = "lost", None
             return 0.0
-        self._set(out, occ, pred)
+        out = np.zeros((H, W), bool)
+        out[y0:y1, x0:x1] = out_c
+        self._set(rgb, occ, out, pred)
         self.state = "tracking"
         # confidence: colour agreement (object posterior of the mask's pixels) x area stability
-        px = rgb[out][:: max(1, area // 2000)].astype(np.float64)
+        px = rgb[y0:y1, x0:x1][out_c][:: max(1, area // 500)].astype(np.float64)
         agree = float(np.mean(_fg_probability(self._bgd, self._fgd, px)))
         stable = min(area, pred_area) / max(area, pred_area)
         return agree * stable
@@ -645,101 +677,201 @@ class ObjectSegmenter:
     # -- (re)detection --
 
     def _redetect(self, rgb, occ, hand_pts) -> float:
-        """Lost object: the colour model's object pixels near the hands / the last place."""
+        """Lost object: around its last place and the hands, the largest compact region the
+        colour models call object (posterior > 0.8) of about its last area, refined by GrabCut
+        and accepted when its colours still agree with the object model."""
         c = self.config
         H, W = occ.shape
-        b = _bbox(self._amodal) if self._amodal is not None and self._amodal.any() else None
-        if b is None:
-            return 0.0
+        b = _bbox(self._amodal)
         L = max(b[2] - b[0], b[3] - b[1])
-        centres = [((b[0] + b[2]) / 2, (b[1] + b[3]) / 2)]
-        if hand_pts is not None:
-            centres += [tuple(h) for h in hand_pts]
-        best, best_score = None, 0.0
+        centres = [((b[0] + b[2]) / 2, (b[1] + b[3]) / 2)] + ([] if hand_pts is None else [tuple(h) for h in hand_pts])
+        ref_area = max(self._area_ref, float(c.min_area))
+        best, best_score = None, 0.3
         for cx, cy in centres:
-            box = _grow((int(cx), int(cy), int(cx) + 1, int(cy) + 1), 1.5 * L, W, H)
-            x0, y0, x1, y1 = box
+            x0, y0, x1, y1 = _grow((int(cx), int(cy), int(cx) + 1, int(cy) + 1), 1.5 * L, W, H)
             s = min(1.0, c.max_side / max(x1 - x0, y1 - y0))
-            crop = rgb[y0:y1, x0:x1]
             size = (max(1, round((x1 - x0) * s)), max(1, round((y1 - y0) * s)))
-            small = cv2.resize(crop, size, interpolation=cv2.INTER_AREA) if s < 1 else crop
-            p = _fg_probability(self._bgd, self._fgd, small.reshape(-1, 3).astype(np.float64)).reshape(small.shape[:2])
+            small = cv2.resize(rgb[y0:y1, x0:x1], size, interpolation=cv2.INTER_AREA)
+            prob = _fg_probability(self._bgd, self._fgd0, small.reshape(-1, 3).astype(np.float64)).reshape(small.shape[:2])
             occ_s = cv2.resize(occ[y0:y1, x0:x1].view(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
-            cand = ((p > 0.8) & ~occ_s).astype(np.uint8)
-            cand = cv2.morphologyEx(cand, cv2.MORPH_OPEN, _disc(1))
+            cand = cv2.morphologyEx(((prob > 0.8) & ~occ_s).view(np.uint8), cv2.MORPH_OPEN, _disc(1))
             n, labels, stats, _ = cv2.connectedComponentsWithStats(cand)
             for i in range(1, n):
-                a = stats[i, cv2.CC_STAT_AREA] / (s * s)
-                score = min(a, self._ref_area()) / max(a, self._ref_area())
-                if score > best_score and a >= c.min_area:
+                area = stats[i, cv2.CC_STAT_AREA] / (s * s)
+                score = min(area, ref_area) / max(area, ref_area)  # about the size it had
+                if score > best_score and area >= c.min_area:
                     m = np.zeros((H, W), bool)
-                    m[y0:y1, x0:x1] = cv2.resize((labels == i).astype(np.uint8), (x1 - x0, y1 - y0), interpolation=cv2.INTER_NEAREST) > 0
+                    m[y0:y1, x0:x1] = cv2.resize((labels == i).view(np.uint8), (x1 - x0, y1 - y0), interpolation=cv2.INTER_NEAREST) > 0
                     best, best_score = m, score
-        if best is None or best_score < 0.3:
+        if best is None:
             return 0.0
-        self._amodal = best
-        self._visible = best
+        refined = self._refine(rgb, occ, best & ~occ)
+        self._fgd[:] = self._fgd0  # the refining GrabCut learnt its own models; the object's stays
+        if refined is None:
+            return 0.0
+        px = rgb[refined][:: max(1, np.count_nonzero(refined) // 2000)].astype(np.float64)
+        agree = float(np.mean(_fg_probability(self._bgd, self._fgd0, px)))
+        if agree < 0.6:
+            return 0.0
+        self._set(rgb, occ, refined)
         self.state = "tracking"
-        return self._track_from(rgb, occ, best)
-
-    def _ref_area(self) -> float:
-        return max(float(np.count_nonzero(self._amodal)), 1.0)
-
-    def _track_from(self, rgb, occ, mask) -> float:
-        self._set(mask, occ)
-        return 0.5
+        return agree * best_score
 
     def _detect(self, rgb, occ, hand_pts) -> np.ndarray | None:
-        """No prompt: the foreground component (background model) nearest a hand, once stable."""
+        """No prompt: the candidate of :meth:`_co_moving`, accepted once found in
+        ``confirm_frames`` consecutive frames with a steady area (the union of those frames'
+        candidates, moved with the hands), refined by GrabCut. Returns the full-size mask or None."""
         c = self.config
         H, W = occ.shape
         s = min(1.0, c.detect_side / max(H, W))
         size = (max(1, round(W * s)), max(1, round(H * s)))
         small = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA) if s < 1 else rgb
         occ_s = cv2.resize(occ.view(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
-        if self._background is None:
-            self._background = _Background(c)
-        bg = self._background.model()
-        self._background.update(small, occ_s)
-        if bg is None or hand_pts is None:
-            return None
-        img = small.astype(np.float32)
-        diff = np.linalg.norm(img - bg, axis=2)
-        # shadows: darker than the background with about its chromaticity
-        ratio = img.sum(2) / np.maximum(bg.sum(2), 1)
-        chroma = np.linalg.norm(img / np.maximum(img.sum(2, keepdims=True), 1) - bg / np.maximum(bg.sum(2, keepdims=True), 1), axis=2)
-        shadow = (ratio > 0.3) & (ratio < 0.95) & (chroma < 0.03)
-        fg = (diff > c.diff_threshold) & ~shadow & ~occ_s & np.isfinite(diff)
-        fg = fg & ~(cv2.dilate(occ_s.view(np.uint8), _disc(1)) > 0)  # the occluder's edge pixels are mixed
-        fg = cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, _disc(1))
-        fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, _disc(2))
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(fg)
-        reach = c.hand_reach * np.hypot(*size)
-        best, best_d = None, np.inf
-        for i in range(1, n):
-            if stats[i, cv2.CC_STAT_AREA] < c.min_detect_area * size[0] * size[1]:
-                continue
-            x, y, w, h = stats[i, :4]
-            dist = _box_distance((x, y, x + w, y + h), hand_pts * s).min()
-            if dist < reach and dist < best_d:
-                # the box test is loose: measure the distance to the component's pixels
-                ys, xs = np.nonzero(labels[y:y + h, x:x + w] == i)
-                pd = np.min(np.hypot(xs[:, None] + x - hand_pts[None, :, 0] * s, ys[:, None] + y - hand_pts[None, :, 1] * s))
-                if pd < reach and pd < best_d:
-                    best, best_d = i, pd
-        if best is None:
+        hands_s = None if _no_hands(hand_pts) else np.asarray(hand_pts, np.float64).reshape(-1, 2) * s
+        cand = None if hands_s is None else self._co_moving(small, occ_s, hands_s, size)
+        self._history.append((small, occ_s, hands_s))
+        if cand is None:
             self._candidates.clear()
             return None
-        m = labels == best
-        self._candidates.append(m)
+        self._candidates.append((cand, np.nanmean(hands_s, axis=0)))
         while len(self._candidates) > c.confirm_frames:
             self._candidates.popleft()
         if len(self._candidates) < c.confirm_frames:
             return None
-        if any(mask_iou(a, b) < 0.3 for a, b in zip(list(self._candidates)[:-1], list(self._candidates)[1:])):
+        areas = np.array([np.count_nonzero(m) for m, _ in self._candidates])
+        if areas.min() < 0.5 * areas.max():
             return None
-        full = cv2.resize(m.astype(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST) > 0 if s < 1 else m
-        return full & ~occ
+        # each frame sees the parts whose texture its motion reveals: unite them, moved as the hands
+        here = self._candidates[-1][1]
+        cand = np.zeros_like(cand)
+        for m, h in self._candidates:
+            d = here - h
+            cand |= _warp(m, np.float64([[1, 0, d[0]], [0, 1, d[1]]]))
+        full = cv2.resize(cand.view(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST) > 0 if s < 1 else cand
+        return self._refine(rgb, occ, full & ~occ)
+
+    def _co_moving(self, img, occ_s, hands_s, size) -> np.ndarray | None:
+        """(h, w) bool candidate at the working size, or None: next to a hand, the largest
+        component of pixels that an earlier frame (the latest in which that hand was at least
+        ``min_hand_motion`` away) explains better moved by the hand's motion than by the
+        camera's (a background homography): what the hand carries."""
+        c = self.config
+        diag = np.hypot(*size)
+        ref = None
+        for g, o, h in reversed(self._history):
+            if h is not None and len(h) == len(hands_s):
+                with np.errstate(invalid="ignore"):
+                    if np.nanmax(np.linalg.norm(h - hands_s, axis=1)) >= c.min_hand_motion * diag:
+                        ref = (g, o, h)
+                        break
+        if ref is None:
+            return None
+        g0, o0, h0 = ref
+        hgt, wid = img.shape[:2]
+        Hm = _homography(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), cv2.cvtColor(g0, cv2.COLOR_RGB2GRAY), occ_s | o0)
+        cur = img.astype(np.float32)
+        blur = (5, 5)
+        still = cv2.warpPerspective(g0, Hm, (wid, hgt), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                    borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+        err_cam = cv2.blur(np.abs(cur - still).mean(2), blur)
+        # the person's shadow moves with the hands too: darker than the background, its chromaticity
+        ratio = cv2.blur(cur.sum(2), blur) / np.maximum(cv2.blur(still.sum(2), blur), 1)
+        chroma = np.abs(cur / np.maximum(cur.sum(2, keepdims=True), 1) - still / np.maximum(still.sum(2, keepdims=True), 1)).max(2)
+        shadow = (ratio < 0.95) & (cv2.blur(chroma, blur) < 0.04)
+        # where the person was in the earlier frame, nothing is known of the background
+        was = cv2.dilate(o0.view(np.uint8), _disc(c.occluder_margin * diag))
+        was_still = cv2.warpPerspective(was, Hm, (wid, hgt), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP) > 0
+        grown = (cv2.dilate(occ_s.view(np.uint8), _disc(c.occluder_margin * diag)) > 0) | shadow | was_still
+        reach = c.hand_reach * diag
+        best, best_area = None, 0
+        for i in range(len(hands_s)):
+            if not (np.all(np.isfinite(hands_s[i])) and np.all(np.isfinite(h0[i]))):
+                continue
+            d = h0[i] - hands_s[i]  # this frame -> the earlier one, as the hand moved
+            if np.linalg.norm(d) < c.min_hand_motion * diag:
+                continue
+            moved = cv2.warpAffine(g0, np.float64([[1, 0, d[0]], [0, 1, d[1]]]), (wid, hgt),
+                                   flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+            err_hand = cv2.blur(np.abs(cur - moved).mean(2), blur)
+            was_moved = cv2.warpAffine(was, np.float64([[1, 0, d[0]], [0, 1, d[1]]]), (wid, hgt),
+                                       flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP) > 0
+            carried = (err_hand < 0.5 * err_cam) & (err_cam > c.motion_threshold) & ~grown & ~was_moved
+            carried = cv2.morphologyEx(carried.view(np.uint8), cv2.MORPH_OPEN, _disc(1))
+            n, labels, stats, _ = cv2.connectedComponentsWithStats(carried)
+            x, y = hands_s[i]
+            for j in range(1, n):
+                area = stats[j, cv2.CC_STAT_AREA]
+                if area < c.min_detect_area * hgt * wid or area > c.max_detect_area * hgt * wid or area <= best_area:
+                    continue
+                bx, by, bw, bh = stats[j, :4]
+                if _box_distance((bx, by, bx + bw, by + bh), hands_s[i:i + 1])[0] >= reach:
+                    continue
+                m = labels == j
+                py, px = np.nonzero(m)
+                if np.min(np.hypot(px - x, py - y)) < reach:
+                    best, best_area = m, area
+        if best is None:
+            return None
+        # the hand's translation explains only part of a carried object (it also turns): fit the
+        # object's own motion to corner tracks on and around the candidate and take every pixel
+        # near it that this motion explains better than the camera's
+        b = _bbox(best)
+        L = max(b[2] - b[0], b[3] - b[1])
+        x0, y0, x1, y1 = _grow(b, L, wid, hgt)
+        g_cur, g_ref = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), cv2.cvtColor(g0, cv2.COLOR_RGB2GRAY)
+        seedm = (_dilate(best, 0.25 * L) & ~grown).view(np.uint8)
+        pts = cv2.goodFeaturesToTrack(g_cur, 60, 0.01, 2, mask=seedm)
+        if pts is None or len(pts) < 6:
+            return best
+        nxt, st, _ = cv2.calcOpticalFlowPyrLK(g_cur, g_ref, pts, None, winSize=(9, 9), maxLevel=3)
+        ok = st.ravel() == 1
+        if ok.sum() < 6:
+            return best
+        S, inl = cv2.estimateAffinePartial2D(pts.reshape(-1, 2)[ok], nxt.reshape(-1, 2)[ok], method=cv2.RANSAC, ransacReprojThreshold=1.0)
+        if S is None or inl.sum() < 5:
+            return best
+        moved = cv2.warpAffine(g0, S, (wid, hgt), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+        err_obj = cv2.blur(np.abs(cur - moved).mean(2), blur)
+        was_obj = cv2.warpAffine(was, S, (wid, hgt), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP) > 0
+        more = (err_obj < 0.5 * err_cam) & (err_cam > c.motion_threshold) & ~grown & ~was_obj
+        window = np.zeros_like(more)
+        window[y0:y1, x0:x1] = True
+        more = cv2.morphologyEx((more & window).view(np.uint8), cv2.MORPH_OPEN, _disc(1)) > 0
+        grown_cand = self._keep_connected(more | best, best)
+        return grown_cand if np.count_nonzero(grown_cand) <= c.max_detect_area * hgt * wid else best
+
+    def _refine(self, rgb, occ, mask) -> np.ndarray | None:
+        """GrabCut around a rough, partial object mask: its eroded core certain object, the mask
+        grown by ``refine_grow`` probable object, a window of ``refine_window`` around it
+        probable background; the components overlapping the rough mask."""
+        c = self.config
+        H, W = occ.shape
+        b = _bbox(mask)
+        if b is None:
+            return None
+        L = max(b[2] - b[0], b[3] - b[1])
+        core = cv2.erode(mask.view(np.uint8), _disc(max(1, 0.1 * L))) > 0
+        rough = mask
+        for _ in range(3):  # grow the window while the object reaches its border
+            x0, y0, x1, y1 = box = _grow(b, c.refine_window * L + 4, W, H)
+            seeds = np.full((H, W), cv2.GC_BGD, np.uint8)
+            sub = np.ascontiguousarray(rough[y0:y1, x0:x1]).view(np.uint8)
+            crop = seeds[y0:y1, x0:x1]
+            crop[1:-1, 1:-1] = cv2.GC_PR_BGD
+            crop[cv2.dilate(sub, _disc(c.refine_grow * L)) > 0] = cv2.GC_PR_FGD
+            seeds[core] = cv2.GC_FGD
+            seeds[occ] = cv2.GC_BGD
+            out = self._grabcut(rgb, seeds, box, c.init_max_side, c.refine_iterations, True, occ)
+            if out is None:
+                return None
+            out = self._keep_connected(out & ~occ, mask)
+            ob = _bbox(out)
+            if ob is None or not ((ob[0] <= x0 + 1 and x0 > 0) or (ob[1] <= y0 + 1 and y0 > 0)
+                                  or (ob[2] >= x1 - 1 and x1 < W) or (ob[3] >= y1 - 1 and y1 < H)):
+                break
+            b, rough = ob, out
+            L = max(b[2] - b[0], b[3] - b[1])
+        return out if out is not None and np.count_nonzero(out) >= c.min_area else None
 
 
 def segment_object(frames, occluders, hands=None, prompt: dict | None = None,
