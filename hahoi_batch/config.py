@@ -65,6 +65,7 @@ class DemoCorpus(Strict):
     fps: float = Field(30.0, gt=0)
     seed: int = Field(0, ge=0)
     render: bool = Field(False, description="Render videos (hahoi-batch synth) instead of writing specs.")
+    videos: int = Field(0, ge=0, le=10_000, description="Also render this many videos (with sidecars and their ground truth) into <corpus>/videos, next to the specs.")
     size: str = Field("640x480", pattern=r"^[0-9]+x[0-9]+$", description="Rendered video size WIDTHxHEIGHT.")
     camera: Literal["static", "orbit", "handheld"] = Field("static", description="Rendered camera motion.")
 

@@ -5,6 +5,7 @@
     python tools/bench.py physics --worlds 512 4096 16384 --device cuda:0   # simulation + PPO to success
     python tools/bench.py physics --prepare-only --problems P.npz    # CPU: write the inputs for a GPU run
     python tools/bench.py human --frames 90                          # human stage: synthetic accuracy, real-video QC, speed
+    python tools/bench.py object --frames 60 --size 320x240          # object stage: pose / ADD-S / CD-o / mask IoU, fps
 
 Each prints one JSON line of results (medians where repeated) and the machine it ran on; copy the
 figures into docs/benchmarks.md with the date and command.
@@ -216,6 +217,83 @@ def bench_human(args) -> dict:
     return result
 
 
+def bench_object(args) -> dict:
+    """Object stage on rendered synthetic videos, with the ground-truth human as the anchor (the
+    object stage's own error): per case and mesh source (the template with the default masks, the
+    template with exact masks, a fitted primitive), median translation error, symmetry-aware
+    rotation error, ADD-S and CD-o [cm] per frame, the default masks' IoU against the rendered
+    ones, QC, and tracker frames per second."""
+    import statistics
+
+    import numpy as np
+
+    from hahoi_batch.bodies import load_body
+    from hahoi_batch.geometry import rotations as rot
+    from hahoi_batch.geometry.metrics import chamfer_distance, sample_surface
+    from hahoi_batch.geometry.symmetry import rotation_error_deg, symmetries
+    from hahoi_batch.stages.human import HumanResult
+    from hahoi_batch.stages.ingest import read_sidecar
+    from hahoi_batch.stages.object import ObjectConfig, reconstruct_object
+    from hahoi_batch.synth.motion import SynthSpec, generate
+    from hahoi_batch.synth.video import load_masks, render_sequence
+
+    body = load_body("anny")
+    W, H = (int(v) for v in args.size.split("x"))
+    result = {"bench": "object", "size": args.size, "rows": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for camera in args.cameras:
+            for k, (motion, obj) in enumerate(m.split("/") for m in args.motions):
+                seq = generate(SynthSpec.from_dict({"seed": 200 + k, "motion": motion, "object": obj, "frames": args.frames,
+                                                    "width": W, "height": H}), body)
+                r = render_sequence(seq, body, Path(tmp) / camera, size=(W, H), camera=camera, ground_truth=False)
+                gt = r.sequence.trajectories["kinematic"]
+                T = gt.num_frames
+                human = HumanResult(body=gt.body, camera=gt.camera, times=np.arange(T) / seq.fps,
+                                    observed=np.ones(T, bool), stance=np.zeros((T, 4), bool))
+                gt_masks = load_masks(r.masks)["object"]
+                sym = symmetries(seq.mesh.vertices, seq.mesh.faces)
+                pts_gt = sample_surface(seq.mesh.vertices, seq.mesh.faces, 500, seed=0)
+                for mode in args.modes:
+                    sc = read_sidecar(r.sidecar)
+                    if mode == "exact-masks":
+                        sc["precomputed"] = {"masks": str(r.masks)}
+                    if mode == "primitive":
+                        sc["object"].pop("template")
+                        sc["object"].pop("template_unit", None)
+                    t0 = time.perf_counter()
+                    res = reconstruct_object(r.video, human, body, sc, ObjectConfig(), keep_masks=True)
+                    wall = time.perf_counter() - t0
+                    pts = sample_surface(res.mesh.vertices, res.mesh.faces, 500, seed=0)
+                    pw = rot.rotate(res.track.quat[:, None].astype(np.float64), pts[None]) + res.track.pos[:, None]
+                    gw = rot.rotate(gt.object.quat[:, None].astype(np.float64), pts_gt[None]) + gt.object.pos[:, None]
+                    cd = [100 * float(chamfer_distance(pw[t], gw[t])) for t in range(T)]
+                    add_s = [100 * float(np.mean(np.min(np.linalg.norm(pw[t][:, None] - gw[t][None], axis=-1), axis=1))) for t in range(T)]
+                    terr = np.linalg.norm(res.track.pos - gt.object.pos, axis=1)
+                    rerr = rotation_error_deg(res.track.quat, gt.object.quat, sym)
+                    seen = gt_masks.reshape(T, -1).any(1)
+                    inter = (res.masks & gt_masks).reshape(T, -1).sum(1)
+                    union = (res.masks | gt_masks).reshape(T, -1).sum(1)
+                    row = {"sequence": seq.sequence_id, "camera": camera, "mode": mode, "frames": T,
+                           "trans_cm": round(100 * float(np.median(terr)), 1),
+                           "rot_deg": None if mode == "primitive" else round(float(np.median(rerr)), 1),
+                           "add_s_cm": round(statistics.median(add_s), 1), "cd_o_cm": round(statistics.median(cd), 1),
+                           "mask_iou": round(float(np.median(inter[seen] / np.maximum(union[seen], 1))), 3) if seen.any() else None,
+                           "mean_health": round(res.qc["mean_health"], 3), "reregistered": round(res.qc["reregistered_share"], 3),
+                           "interpolated": round(res.qc["interpolated_share"], 3),
+                           "below_floor_cm": round(100 * res.qc["below_floor_max_m"], 2),
+                           "masks_fps": round(T / res.timings["masks_s"], 1), "track_fps": round(res.timings["track_fps"], 2),
+                           "wall_s": round(wall, 1)}
+                    print("partial " + json.dumps(row), flush=True)
+                    result["rows"].append(row)
+    for mode in args.modes:
+        rows = [r for r in result["rows"] if r["mode"] == mode]
+        result[f"median_{mode}"] = {k: statistics.median(r[k] for r in rows) for k in ("trans_cm", "add_s_cm", "cd_o_cm", "mask_iou", "track_fps")
+                                    if all(r[k] is not None for r in rows)}
+        if mode != "primitive":
+            result[f"median_{mode}"]["rot_deg"] = statistics.median(r["rot_deg"] for r in rows)
+    return result
+
+
 def bench_physics(args) -> dict:
     """Simulation throughput of ``HOIEnv`` (CUDA graph step loop on CUDA devices) for each world
     count, then PPO with the paper's defaults (``ppo.num_envs`` worlds per sequence) on synthetic
@@ -384,10 +462,16 @@ def main() -> None:
     hu.add_argument("--frames", type=int, default=90, help="frames of each synthetic sequence")
     hu.add_argument("--motions", nargs="+", default=["lift/box", "carry/box", "push/box", "sit/chair"], help="synthetic motion/object pairs")
     hu.add_argument("--cameras", nargs="+", default=["static", "handheld"], help="synthetic camera kinds")
+    ob = sub.add_parser("object")
+    ob.add_argument("--frames", type=int, default=60, help="frames of each synthetic sequence")
+    ob.add_argument("--size", default="320x240", help="rendered video size WxH")
+    ob.add_argument("--motions", nargs="+", default=["lift/box", "carry/box", "push/box", "lift/cylinder"], help="synthetic motion/object pairs")
+    ob.add_argument("--cameras", nargs="+", default=["static", "handheld"], help="synthetic camera kinds")
+    ob.add_argument("--modes", nargs="+", default=["template", "exact-masks", "primitive"], help="template (default masks), exact-masks, primitive")
     args = p.parse_args()
     if args.bench == "physics" and args.prepare_only and not args.problems:
         p.error("--prepare-only needs --problems FILE")
-    benches = {"bench_contract": bench_contract, "bench_runner": bench_runner, "bench_physics": bench_physics, "bench_human": bench_human}
+    benches = {"bench_contract": bench_contract, "bench_runner": bench_runner, "bench_physics": bench_physics, "bench_human": bench_human, "bench_object": bench_object}
     result = benches[f"bench_{args.bench}"](args)
     result["machine"] = machine()
     result["date"] = time.strftime("%Y-%m-%d")

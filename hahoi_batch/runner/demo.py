@@ -25,18 +25,25 @@ def demo_specs(n: int, frames: int, fps: float, seed: int) -> list[dict]:
 
 def ensure_demo_corpus(job: Job, log=None) -> list[Path]:
     """Generate the job's ``corpus.generate`` inputs into its first input directory if absent:
-    specs, or (``render``) videos with sidecars and a ground-truth dataset."""
+    specs (plus ``videos`` rendered videos in ``videos/``), or (``render``) videos only, with
+    sidecars and a ground-truth dataset."""
+    from hahoi_batch.synth.video import GROUND_TRUTH_DIR, render_corpus
+
     gen = job.corpus.generate
     target = Path(job.corpus.inputs[0].removeprefix("file://"))
     if gen.render:
-        from hahoi_batch.synth.video import GROUND_TRUTH_DIR, render_corpus
-
         if (target / GROUND_TRUTH_DIR / "dataset.json").exists():
             return []  # rendered by an earlier run
         size = tuple(int(v) for v in gen.size.split("x"))
         return [r.video for r in render_corpus(target, demo_specs(gen.sequences, gen.frames, gen.fps, gen.seed),
                                                size, gen.camera, gen.seed, log=log)]
     written = []
+    videos = target / "videos"
+    if gen.videos and not (videos / GROUND_TRUTH_DIR / "dataset.json").exists():
+        # rendered videos beside the specs: they take the video path (human and object stages)
+        size = tuple(int(v) for v in gen.size.split("x"))
+        written += [r.video for r in render_corpus(videos, demo_specs(gen.videos, gen.frames, gen.fps, gen.seed + 1000),
+                                                   size, gen.camera, gen.seed, log=log)]
     for spec in demo_specs(gen.sequences, gen.frames, gen.fps, gen.seed):
         path = target / f"{spec['motion']}-{spec['object']}-{spec['seed']:04d}.synth.json"
         if not path.exists():

@@ -67,6 +67,8 @@ class ObjectResult:
     qc: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     sources: dict = field(default_factory=dict)
+    masks: np.ndarray | None = None
+    """(T, H, W) bool observed masks, only with ``reconstruct_object(..., keep_masks=True)``."""
 
 
 # --- mesh ---------------------------------------------------------------------------------------
@@ -198,7 +200,7 @@ def _camera_distance(pos: np.ndarray, E: np.ndarray) -> float:
 
 
 def reconstruct_object(video_path, human, body_model, sidecar: dict | None = None, config: ObjectConfig | None = None,
-                       log=None) -> ObjectResult:
+                       log=None, keep_masks: bool = False) -> ObjectResult:
     """Run the object stage on one video whose human stage gave ``human`` (``HumanResult``).
 
     sidecar: the sequence's sidecar (``stages.ingest.read_sidecar``: precomputed paths already
@@ -310,7 +312,8 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
     qc = object_qc(mesh, track, visible)
     qc.update(scale=scale, mesh_source=sources["mesh"], masks_source=sources["masks"], reregistrations=result.reregistrations)
     sources["mesh_info"] = {k: v for k, v in mesh_info.items() if k != "source"}
-    return ObjectResult(mesh=mesh, track=track, visible=visible, qc=qc, timings=timings, sources=sources)
+    return ObjectResult(mesh=mesh, track=track, visible=visible, qc=qc, timings=timings, sources=sources,
+                        masks=masks if keep_masks else None)
 
 
 def _clean_frames(masks, occluder: BodyOccluder, n: int) -> np.ndarray:
