@@ -760,10 +760,10 @@ class ObjectSegmenter:
         ref = None
         for g, o, h in reversed(self._history):
             if h is not None and len(h) == len(hands_s):
-                with np.errstate(invalid="ignore"):
-                    if np.nanmax(np.linalg.norm(h - hands_s, axis=1)) >= c.min_hand_motion * diag:
-                        ref = (g, o, h)
-                        break
+                moved = np.linalg.norm(h - hands_s, axis=1)
+                if np.any(moved[np.isfinite(moved)] >= c.min_hand_motion * diag):
+                    ref = (g, o, h)
+                    break
         if ref is None:
             return None
         g0, o0, h0 = ref
