@@ -11,8 +11,9 @@ Steps (``reconstruct_object``):
 2. **occluder**: the fitted body rendered per frame (its depth, ``config.occluder_max_side``): the
    object is hidden where the body is in front of it. Hands: the fitted body's hand keypoints.
 3. **masks**: ``precomputed.masks`` (PNG folder, COCO RLE, npz), else the embedded segmenter
-   (``perception.object_masks``: prompt box/point from the sidecar, else background model minus the
-   body, near the hands; propagated by GrabCut).
+   (``perception.object_masks``: prompt box/point from the sidecar, else the region next to a hand
+   that moves with it; propagated by GrabCut), streamed forwards; the frames before the object is
+   found are buffered (at most ``max_buffered_frames``) and segmented backwards from there.
 4. **depth**: ``precomputed.depth`` (MoGe-style relative maps) calibrated to the human anchor
    (``fitting.depth``); by default none: the tracker's support prior (floor or hands) and the
    metric mesh's size place the object along the viewing ray.
@@ -230,16 +231,25 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
             occluder.render(t)
         sources["masks"] = "precomputed"
     else:
-        seg = ObjectSegmenter(config.masks, prompt=sidecar.get("prompt"), frames=T)
+        prompt = sidecar.get("prompt")
+        seg = ObjectSegmenter(config.masks, prompt=prompt, frames=T)
         masks = np.zeros((T, H, W), bool)
+        waiting: dict[int, np.ndarray] = {}  # frames before the object is found (prompt-less or a later prompt)
         n = 0
         for t, _, rgb in iter_frames(video_path):
             if t >= T:
                 break
             occluder.render(t)
-            occ = occluder.full(t) > 0
             hands_px = _hand_pixels(body.hand_pos[t], K[t], E[t])
-            masks[t] = seg.update(rgb, occ, hands_px).mask
+            masks[t] = seg.update(rgb, occluder.full(t) > 0, hands_px).mask
+            if seg.start < 0:
+                waiting[t] = rgb
+                if len(waiting) > config.max_buffered_frames:  # bounded memory: the oldest stay empty
+                    waiting.pop(min(waiting))
+            elif waiting:
+                waiting[t] = rgb
+                _segment_backwards(waiting, masks, seg.start, occluder, body, K, E, config)
+                waiting = {}
             n += 1
         if n < T:
             raise InputError(f"{video_path}: decoded {n} frames, but the human stage has {T}")
@@ -314,6 +324,23 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
     sources["mesh_info"] = {k: v for k, v in mesh_info.items() if k != "source"}
     return ObjectResult(mesh=mesh, track=track, visible=visible, qc=qc, timings=timings, sources=sources,
                         masks=masks if keep_masks else None)
+
+
+def _segment_backwards(frames: dict, masks: np.ndarray, start: int, occluder: "BodyOccluder", body, K, E,
+                       config: ObjectConfig) -> None:
+    """Fill the masks of the buffered frames before ``start`` (where the object was found) by
+    tracking backwards from its mask there."""
+    from hahoi_batch.perception.object_masks import ObjectSegmenter
+
+    if not masks[start].any():
+        return
+    back = ObjectSegmenter(config.masks, {"frame": 0, "mask": masks[start]}, start + 1)
+    for t in range(start, -1, -1):
+        if t not in frames:
+            break
+        r = back.update(frames[t], occluder.full(t) > 0, _hand_pixels(body.hand_pos[t], K[t], E[t]))
+        if t != start:
+            masks[t] = r.mask
 
 
 def _clean_frames(masks, occluder: BodyOccluder, n: int) -> np.ndarray:
