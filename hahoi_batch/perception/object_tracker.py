@@ -382,11 +382,17 @@ class ObjectTracker:
         poses = np.zeros((n, 7))
         poses[:, :3] = cam + d0 * ray
         poses[:, 3:] = quats
-        # size: full-frame silhouette areas at depth d0 -> depth where the area matches the mask
-        area = len(xs) * (1.0 / max(1e-6, 1.0 - self._occluded_share(mask, occluder)))
-        rendered = self._full_areas(poses, K, E, mask.shape)
-        d_size = d0 * np.sqrt(np.maximum(rendered, 1.0) / area)
-        cand = [np.column_stack([cam + d_size[:, None] * ray, quats])]
+        # size: full-frame silhouette areas at depth d0 -> the depth where the area matches the
+        # mask, as seen (the object is in front of the person) and corrected for the share the
+        # occluder may hide; and the person's own distance (held objects are near the hands)
+        rendered = np.maximum(self._full_areas(poses, K, E, mask.shape), 1.0)
+        share = self._occluded_share(mask, occluder)
+        cand = []
+        for area in {len(xs), len(xs) / max(1e-6, 1.0 - share)}:
+            d_size = d0 * np.sqrt(rendered / area)
+            cand.append(np.column_stack([cam + d_size[:, None] * ray, quats]))
+        if depth_hint:
+            cand.append(np.column_stack([np.broadcast_to(cam + float(depth_hint) * ray, (n, 3)), quats]))
         # floor: lowest point at z = 0 (the centre's height above its lowest point, per rotation)
         low = _world_points(np.column_stack([np.zeros((n, 3)), quats]), self.floor_points)[..., 2].min(1)
         if abs(ray[2]) > 1e-6:
