@@ -241,7 +241,7 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
                 break
             occluder.render(t)
             hands_px = _hand_pixels(body.hand_pos[t], K[t], E[t])
-            masks[t] = seg.update(rgb, occluder.full(t) > 0, hands_px).mask
+            masks[t] = seg.update(rgb, _mask_occluder(occluder.full(t) > 0, masks[t - 1] if t else None), hands_px).mask
             if seg.start < 0:
                 waiting[t] = rgb
                 if len(waiting) > config.max_buffered_frames:  # bounded memory: the oldest stay empty
@@ -326,6 +326,20 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
                         masks=masks if keep_masks else None)
 
 
+def _mask_occluder(body: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
+    """The segmenter's "never object" pixels: the fitted body's silhouette, except around where
+    the object was seen in the previous frame (grown by 15% of its size): a held object is in
+    front of the body there, and the silhouette alone would erase it."""
+    import cv2
+
+    if previous is None or not previous.any():
+        return body
+    ys, xs = np.nonzero(previous)
+    r = max(2, int(0.15 * max(ys.max() - ys.min(), xs.max() - xs.min())))
+    grown = cv2.dilate(previous.view(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
+    return body & ~grown
+
+
 def _segment_backwards(frames: dict, masks: np.ndarray, start: int, occluder: "BodyOccluder", body, K, E,
                        config: ObjectConfig) -> None:
     """Fill the masks of the buffered frames before ``start`` (where the object was found) by
@@ -338,7 +352,8 @@ def _segment_backwards(frames: dict, masks: np.ndarray, start: int, occluder: "B
     for t in range(start, -1, -1):
         if t not in frames:
             break
-        r = back.update(frames[t], occluder.full(t) > 0, _hand_pixels(body.hand_pos[t], K[t], E[t]))
+        nxt = masks[t + 1] if t + 1 < len(masks) else None
+        r = back.update(frames[t], _mask_occluder(occluder.full(t) > 0, nxt), _hand_pixels(body.hand_pos[t], K[t], E[t]))
         if t != start:
             masks[t] = r.mask
 
