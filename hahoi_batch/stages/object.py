@@ -233,6 +233,7 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
     else:
         prompt = sidecar.get("prompt")
         seg = ObjectSegmenter(config.masks, prompt=prompt, frames=T)
+        prompt_region = _prompt_region(prompt, W, H) if prompt else None
         masks = np.zeros((T, H, W), bool)
         waiting: dict[int, np.ndarray] = {}  # frames before the object is found (prompt-less or a later prompt)
         n = 0
@@ -241,7 +242,8 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
                 break
             occluder.render(t)
             hands_px = _hand_pixels(body.hand_pos[t], K[t], E[t])
-            masks[t] = seg.update(rgb, _mask_occluder(occluder.full(t) > 0, masks[t - 1] if t else None), hands_px).mask
+            hint = masks[t - 1] if t and masks[t - 1].any() else (prompt_region if prompt and prompt["frame"] == t else None)
+            masks[t] = seg.update(rgb, _mask_occluder(occluder.full(t) > 0, hint), hands_px).mask
             if seg.start < 0:
                 waiting[t] = rgb
                 if len(waiting) > config.max_buffered_frames:  # bounded memory: the oldest stay empty
@@ -326,10 +328,25 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
                         masks=masks if keep_masks else None)
 
 
+def _prompt_region(prompt: dict, width: int, height: int) -> np.ndarray:
+    """(H, W) bool: the prompt's box (or a small square around its point), where the object is
+    in front of the body on the prompt's frame."""
+    out = np.zeros((height, width), bool)
+    if "box" in prompt:
+        x0, y0, x1, y1 = (int(round(v)) for v in prompt["box"])
+    else:
+        x, y = prompt["point"]
+        r = max(4, int(0.02 * max(width, height)))
+        x0, y0, x1, y1 = int(x) - r, int(y) - r, int(x) + r + 1, int(y) + r + 1
+    out[max(y0, 0):max(y1, 0), max(x0, 0):max(x1, 0)] = True
+    return out
+
+
 def _mask_occluder(body: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
     """The segmenter's "never object" pixels: the fitted body's silhouette, except around where
-    the object was seen in the previous frame (grown by 15% of its size): a held object is in
-    front of the body there, and the silhouette alone would erase it."""
+    the object was seen in the previous frame, or the prompt's region on its frame (grown by 15%
+    of its size): a held object is in front of the body there, and the silhouette alone would
+    erase it."""
     import cv2
 
     if previous is None or not previous.any():

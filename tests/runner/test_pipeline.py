@@ -74,19 +74,28 @@ def test_retries_exhausted(tmp_path):
 
 @pytest.mark.slow
 def test_video_runs_human_and_object_stages_into_a_kinematic_sequence(tmp_path, monkeypatch):
-    """A real video goes through ingest, the human stage and the object stage (each stored and
-    cached on a re-run, QC in the record) into tau0, the kinematic sequence of the dataset."""
+    """A real video (linked, with a sidecar prompting the dumbbell's box on frame 0) goes through
+    ingest, the human stage and the object stage (each stored and cached on a re-run, QC in the
+    record) into tau0, the kinematic sequence of the dataset."""
+    import json
+
     from tests.perception import SAMPLES, models_dir, sample
 
     sample("dumbbell_squat.mp4")
     monkeypatch.setenv("HAHOI_MODELS", str(models_dir(tmp_path)))
-    _, job = make_job(tmp_path, SAMPLES, include=["dumbbell_squat.mp4"])
+    corpus = tmp_path / "videos"
+    corpus.mkdir()
+    (corpus / "dumbbell_squat.mp4").symlink_to(SAMPLES / "dumbbell_squat.mp4")
+    sidecar = {"object": {"category": "cylinder"}, "prompt": {"frame": 0, "box": [304, 170, 376, 320]}}
+    (corpus / "dumbbell_squat.mp4.json").write_text(json.dumps(sidecar))
+    _, job = make_job(tmp_path, corpus, include=["dumbbell_squat.mp4"])
     [item] = enumerate_corpus(job.corpus)
     rec = pipeline.run_sequence(item, job)
     assert rec["status"] == "ok", rec.get("error")
     assert rec["stages"]["human"]["attempts"] == 1 and not rec["stages"]["human"]["cached"]
     assert rec["human_qc"]["reproj_median_frac"] < 0.02 and rec["frames"] == 111
-    assert rec["final"] == "kinematic" and 0 < rec["object_qc"]["visible_share"] <= 1
+    assert rec["final"] == "kinematic" and rec["object_qc"]["visible_share"] > 0.9
+    assert rec["object_qc"]["mean_health"] > 0.6 and rec["object_qc"]["mesh_source"] == "primitive"
     assert rec["object_qc"]["below_floor_max_m"] <= 0.02
     seq = Store(job.work_path).get("kinematic", rec["key"], Sequence)
     traj = seq.trajectories["kinematic"]
