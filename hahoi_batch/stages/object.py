@@ -157,6 +157,7 @@ class BodyOccluder:
         first = body_model.forward(body.shape, body.root_pos[:1], body.joint_rot[:1], with_vertices=True).vertices[0]
         self.scene = Scene([RenderMesh(vertices=first.astype(np.float32), faces=body_model.faces, instance_id=1)], device=device)
         self.small: list[np.ndarray] = []
+        self._silhouettes: np.ndarray | None = None
         self._chunk, self._start = None, -1
 
     def _vertices(self, t: int) -> np.ndarray:
@@ -177,6 +178,13 @@ class BodyOccluder:
         d = render_batch(self.scene, K, self.camera.world_to_camera[t], w, h, shade=False)["depth"][0]
         self.small.append(d.astype(np.float16))
         return self.small[-1]
+
+    def silhouettes(self) -> np.ndarray:
+        """(T, H, W) bool body silhouettes of every rendered frame at the frame's size, built once
+        (the primitive fit and the scale search both gate reference frames on them)."""
+        if self._silhouettes is None or len(self._silhouettes) != len(self.small):
+            self._silhouettes = np.stack([self.full(t) > 0 for t in range(len(self.small))])
+        return self._silhouettes
 
     def full(self, t: int) -> np.ndarray:
         """(H, W) float32 body depth of frame t at the frame's size."""
@@ -380,8 +388,7 @@ def _clean_frames(masks, occluder: BodyOccluder, n: int) -> np.ndarray:
     (``select_reference_frames``) with the body as the occluder."""
     from hahoi_batch.perception.object_scale import ScaleConfig, select_reference_frames
 
-    occ = np.stack([occluder.full(t) > 0 for t in range(len(masks))])
-    ref = select_reference_frames(masks, occ, ScaleConfig(reference_frames=n))
+    ref = select_reference_frames(masks, occluder.silhouettes(), ScaleConfig(reference_frames=n))
     if len(ref) == 0:  # nothing passes the gates: the largest masks
         ref = np.sort(np.argsort(masks.reshape(len(masks), -1).sum(1))[::-1][:n])
     return ref
@@ -447,8 +454,7 @@ def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H,
     metric); the median over the frames picks s*."""
     from hahoi_batch.perception.object_scale import estimate_scale, select_reference_frames
 
-    occ_bool = np.stack([occluder.full(t) > 0 for t in range(len(masks))])
-    ref = select_reference_frames(masks, occ_bool, config.scale)
+    ref = select_reference_frames(masks, occluder.silhouettes(), config.scale)
     ref = ref[result.mode[ref] != INTERPOLATED]
     if len(ref) == 0:  # nothing passes the gates: the best-tracked frames
         ref = np.sort(np.argsort(result.health)[::-1][: config.scale.reference_frames])
