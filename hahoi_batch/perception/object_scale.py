@@ -9,6 +9,11 @@ on the pixels both cover. The scale's score is the median over frames; s* is the
 |s* - 1| > ``reregister_above`` the poses are re-registered at s* (a caller-supplied function) and
 the search runs once more.
 
+A caller with a depth map may pass ``align(s, poses)``: each scale is then scored at poses moved
+for that scale (e.g. along the viewing rays until the rendered depth meets the observed depth).
+Without it every scale is rendered at the same poses, which were fitted at the old scale: their
+depth agrees best with s = 1 and pulls s* towards it.
+
 Reference frames come from ``select_reference_frames``: quality gates on the observed masks (large
 enough, clear of the image border, little covered by occluders such as the hands), spread over time.
 
@@ -83,16 +88,18 @@ def select_reference_frames(masks: np.ndarray, occluders: np.ndarray | None = No
 
 def score_scales(mesh: ObjectMesh, poses: np.ndarray, intrinsics: np.ndarray, world_to_camera: np.ndarray,
                  width: int, height: int, masks: np.ndarray, depth: np.ndarray | None, scales: np.ndarray,
-                 config: ScaleConfig, device=None) -> np.ndarray:
+                 config: ScaleConfig, device=None, align: Callable | None = None) -> np.ndarray:
     """(S, N) frame scores of each scale (module docstring). poses (N, 7) world_from_object
-    [x, y, z, qx, qy, qz, qw]; intrinsics (N, 4); world_to_camera (N, 3, 4)."""
+    [x, y, z, qx, qy, qz, qw]; intrinsics (N, 4); world_to_camera (N, 3, 4); align(s, poses) ->
+    the poses (N, 7) at which scale s is scored (default: ``poses``)."""
     from hahoi_batch.geometry.render import RenderMesh, render_silhouettes
 
     masks = np.asarray(masks, bool)
     out = np.zeros((len(scales), len(poses)))
     for i, s in enumerate(scales):
         mesh_s = RenderMesh(vertices=np.asarray(mesh.vertices, np.float32) * np.float32(s), faces=np.asarray(mesh.faces, np.int32))
-        r = render_silhouettes(mesh_s, intrinsics, world_to_camera, width, height, poses, device=device)
+        at = poses if align is None else np.asarray(align(float(s), poses), np.float32)
+        r = render_silhouettes(mesh_s, intrinsics, world_to_camera, width, height, at, device=device)
         sil, rdepth = r["silhouette"], r["depth"]
         inter = (sil & masks).reshape(len(poses), -1).sum(1)
         union = (sil | masks).reshape(len(poses), -1).sum(1)
@@ -113,20 +120,22 @@ def score_scales(mesh: ObjectMesh, poses: np.ndarray, intrinsics: np.ndarray, wo
 def estimate_scale(mesh: ObjectMesh, poses: np.ndarray, intrinsics: np.ndarray, world_to_camera: np.ndarray,
                    width: int, height: int, masks: np.ndarray, depth: np.ndarray | None = None,
                    config: ScaleConfig | None = None,
-                   reregister: Callable[[float], np.ndarray] | None = None, device=None) -> ScaleEstimate:
+                   reregister: Callable[[float], np.ndarray] | None = None, device=None,
+                   align: Callable[[float, np.ndarray], np.ndarray] | None = None) -> ScaleEstimate:
     """s* of the template ``mesh`` at the reference frames (see the module docstring).
-    reregister(s) -> new poses (N, 7) at scale s, called at most once when |s* - 1| is large."""
+    reregister(s) -> new poses (N, 7) at scale s, called at most once when |s* - 1| is large;
+    align(s, poses) -> the poses (N, 7) at which scale s is scored."""
     config = config or ScaleConfig()
     if config.hi <= config.lo:
         raise ValueError(f"scale range [{config.lo}, {config.hi}] is empty")
     scales = np.linspace(config.lo, config.hi, config.steps)
     args = (np.asarray(intrinsics, np.float32), np.asarray(world_to_camera, np.float32), width, height, masks, depth, scales, config)
-    frame = score_scales(mesh, np.asarray(poses, np.float32), *args, device=device)
+    frame = score_scales(mesh, np.asarray(poses, np.float32), *args, device=device, align=align)
     scores = np.median(frame, axis=1)
     best = float(scales[int(np.argmax(scores))])
     rereg = False
     if reregister is not None and abs(best - 1.0) > config.reregister_above:
-        frame = score_scales(mesh, np.asarray(reregister(best), np.float32), *args, device=device)
+        frame = score_scales(mesh, np.asarray(reregister(best), np.float32), *args, device=device, align=align)
         scores = np.median(frame, axis=1)
         best, rereg = float(scales[int(np.argmax(scores))]), True
     return ScaleEstimate(scale=best, scales=scales, scores=scores, frame_scores=frame, reregistered=rereg)

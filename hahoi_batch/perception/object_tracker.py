@@ -348,6 +348,22 @@ class ObjectTracker:
         s_best, h_best, iou_best, best = max(pool, key=lambda e: e[0])
         return best, float(h_best), float(iou_best)
 
+    def refine(self, pose, mask, intrinsics, world_to_camera, occluder=None, depth=None,
+               rounds: int | None = None) -> tuple[np.ndarray, float, float]:
+        """Local render-and-compare search from ``pose`` (7,) on one frame -> (pose (7,), h, iou);
+        the arguments are ``update``'s. The selection also weighs the floor and support terms
+        (``set_hands``), not the motion prior. rounds: default ``config.rounds``."""
+        K = np.asarray(intrinsics, np.float64)
+        E = np.asarray(world_to_camera, np.float64)
+        pose = np.asarray(pose, np.float64)
+        obs = self._crop(np.asarray(mask, bool), K, E, pose[None], occluder, depth)
+        return self._refine(pose, K, E, obs, self.config.rounds if rounds is None else rounds)
+
+    def support_cost(self, poses: np.ndarray) -> np.ndarray:
+        """(B,) score lost by poses (B, 7) to the floor and support terms (the hands of
+        ``set_hands``): the metric part of the objective."""
+        return self._physics_cost(np.asarray(poses, np.float64).reshape(-1, 7))
+
     def _motion_cost(self, poses: np.ndarray, anchor: np.ndarray | None) -> np.ndarray:
         """(B,) score lost per degree of rotation and per centimetre away from the predicted pose:
         among poses the silhouette cannot tell apart, the one that moved least wins."""

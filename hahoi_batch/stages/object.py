@@ -446,8 +446,9 @@ def _score_precomputed(cam_from_obj, mesh, masks, occ, K, E, depth, config: Obje
 def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H, depth, hands, depth_hint,
                     config: ObjectConfig, log=None) -> tuple[float, bool]:
     """s* over clean reference frames. With a depth map: the paper's estimator
-    (``perception.object_scale``: IoU x depth agreement at the tracked poses, one re-registration
-    of the reference frames at s* when |s* - 1| is large). Without one a silhouette cannot tell a
+    (``perception.object_scale``: IoU x depth agreement, one re-registration of the reference
+    frames at s* when |s* - 1| is large), each scale scored at the tracked poses moved along their
+    viewing rays until its rendered depth meets the observed depth. Without one a silhouette cannot tell a
     large far object from a small near one, so each scale is scored by the tracker's full
     objective instead: the tracked pose moved along its viewing ray so that the silhouette keeps
     its size, refined, then IoU minus the floor / support terms (the floor and the hands are
@@ -471,9 +472,8 @@ def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H,
                 cam = -E[t][:, :3].T @ E[t][:, 3]
                 p = result.poses[t].copy()
                 p[:3] = cam + s * (p[:3] - cam)
-                obs = tr._crop(masks[t], K[t], E[t], p[None], occ(t), None)
-                best, h, _ = tr._refine(p, K[t], E[t], obs, tcfg.rounds)
-                scores[i, j] = h - float(tr._physics_cost(best[None])[0])
+                best, h, _ = tr.refine(p, masks[t], K[t], E[t], occ(t))
+                scores[i, j] = h - float(tr.support_cost(best)[0])
         med = np.median(scores, axis=1)
         if log:
             log("object scale scores: " + ", ".join(f"{s:.2f}:{m:.3f}" for s, m in zip(scales, med)))
@@ -487,8 +487,21 @@ def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H,
             out.append(tr.register(masks[t], K[t], E[t], occ(t), depth[t], float(depth_hint[t]), prior=result.poses[t])[0])
         return np.stack(out)
 
-    est = estimate_scale(mesh, _depth_aligned(mesh, result.poses[ref], K[ref], E[ref], W, H, masks[ref], depth[ref], config.device),
-                         K[ref], E[ref], W, H, masks[ref], depth[ref], config.scale, reregister=reregister, device=config.device)
+    def align(s: float, poses: np.ndarray) -> np.ndarray:
+        # each scale is scored at its own poses: moved along the ray until its depth meets the
+        # observed depth, then refined on mask and depth (poses tracked at the old scale lean
+        # the box to make up for its wrong size)
+        scaled = _scaled(mesh, s)
+        poses = _depth_aligned(scaled, poses, K[ref], E[ref], W, H, masks[ref], depth[ref], config.device)
+        tr = ObjectTracker(scaled, config.tracker.model_copy(update={"rounds": 2}), device=config.device)
+        out = []
+        for n, t in enumerate(ref):
+            tr.set_hands(hands[t])
+            out.append(tr.refine(poses[n], masks[t], K[t], E[t], occ(t), depth[t])[0])
+        return np.stack(out)
+
+    est = estimate_scale(mesh, result.poses[ref], K[ref], E[ref], W, H, masks[ref], depth[ref], config.scale,
+                         reregister=reregister, device=config.device, align=align)
     return float(est.scale), bool(est.reregistered)
 
 

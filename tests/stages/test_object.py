@@ -94,8 +94,6 @@ def test_precomputed_poses_are_moved_into_the_world(clip, anny, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="known bias: the estimate stays near the tracked poses' scale (s* 0.917 for 0.769 before the "
-                   "registration change of 2026-12-15, 1.0 after it); see docs/benchmarks.md, Object stage", strict=False)
 def test_scale_of_an_unscaled_mesh_is_estimated_with_relative_depth(clip, anny, tmp_path):
     """An image-to-3D mesh comes at an arbitrary scale: here the true box 1.3x too large. A
     relative depth map (the rendered depth under an unknown affine map, as MoGe-style tools give)
@@ -114,10 +112,11 @@ def test_scale_of_an_unscaled_mesh_is_estimated_with_relative_depth(clip, anny, 
     sc["precomputed"] = {"object_mesh": str(tmp_path / "big.ply"), "masks": str(r.masks), "depth": str(tmp_path / "relative.npz")}
     res = reconstruct_object(r.video, human, anny, sc, ObjectConfig())
     assert res.sources["mesh"] == "precomputed" and res.sources["depth"].startswith("precomputed (affine scale 2.5")
-    step = 1.0 / 12  # 13 scales over [0.5, 1.5]
-    # the estimate moves the right way but stops short (about 2 steps at this size; see
-    # docs/benchmarks.md): the tracked poses keep part of the wrong scale's depth compromise
-    assert res.qc["scale"] < 1.0 and abs(res.qc["scale"] - 1 / 1.3) <= 2 * step, res.qc["scale"]
+    # within one step of the 13-scale grid (s* 0.833 for the true 0.769 here; the issue's 5% would
+    # need the grid's 0.75): the poses tracked at the wrong scale keep a little of its compromise
+    step = 1.0 / 12
+    assert abs(res.qc["scale"] - 1 / 1.3) <= step, res.qc["scale"]
+    assert np.median(np.linalg.norm(res.track.pos - traj.object.pos, axis=1)) < 0.03
 
 
 def test_no_object_fails_clearly(clip, anny, tmp_path):
