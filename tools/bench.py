@@ -6,6 +6,10 @@
     python tools/bench.py physics --prepare-only --problems P.npz    # CPU: write the inputs for a GPU run
     python tools/bench.py human --frames 90                          # human stage: synthetic accuracy, real-video QC, speed
     python tools/bench.py object --frames 60 --size 320x240          # object stage: pose / ADD-S / CD-o / mask IoU, fps
+    python tools/bench.py human-fit --prepare-only --inputs .relay5/human_fit.npz --frames 1500   # CPU: keypoints for a GPU run
+    python tools/bench.py human-fit --inputs .relay5/human_fit.npz --device cuda                  # issue #6: fit time
+    python tools/bench.py object-track --prepare-only --inputs .relay5/object --size 640x480      # CPU: rendered cases
+    python tools/bench.py object-track --inputs .relay5/object --device cuda:0                    # issue #7: tracker fps
 
 Each prints one JSON line of results (medians where repeated) and the machine it ran on; copy the
 figures into docs/benchmarks.md with the date and command.
@@ -294,6 +298,314 @@ def bench_object(args) -> dict:
     return result
 
 
+# --- device stage benchmarks (GPU machine: no body-model cache, detector or video decoder) ---------
+
+
+def _device_body(skinning: str = "auto"):
+    """Anny for the device benchmarks. ``skinning``: ``auto`` keeps Anny's default (Warp LBS) where
+    Warp can compile CPU kernels, else torch LBS (``lbs``): the GPU machine carries only Warp's CUDA
+    build (no ``warp-clang``), and the body model lives on the CPU. The fit never skins the mesh; the
+    object stage's occluder does (chunks of 32 frames)."""
+    import anny
+
+    from hahoi_batch.bodies.anny import AnnyBody
+
+    if skinning == "auto":
+        try:
+            import warp
+
+            cpu_ok = (Path(warp.__file__).parent / "bin" / "warp-clang.so").exists()
+        except ImportError:
+            cpu_ok = False
+        skinning = "default" if cpu_ok else "lbs"
+    model = anny.Anny(skinning_method=None if skinning == "default" else skinning)
+    return AnnyBody(model), skinning
+
+
+def _npz_meta(path: Path, arrays: dict, meta: dict) -> None:
+    import numpy as np
+
+    arrays = dict(arrays)
+    arrays["meta"] = np.array(json.dumps(meta))
+    with open(path, "wb") as f:
+        np.savez_compressed(f, **arrays)
+
+
+def _git_state() -> dict:
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True).stdout.split("\n")
+        return {"head": head or None, "modified": sorted(l[3:] for l in dirty if l.strip())}
+    except OSError:
+        return {"head": None, "modified": []}
+
+
+def _cuda_sync(device: str) -> None:
+    import torch
+
+    if str(device).startswith("cuda") and torch.cuda.is_available():
+        torch.cuda.synchronize()
+
+
+def bench_human_fit(args) -> dict:
+    """Issue #6: the human stage's fit (``stages.human.fit_world``: camera-frame fit, world frame,
+    world-frame refinement, forward kinematics) on a long keypoint sequence, on ``--device``.
+
+    ``--prepare-only`` (needs the keypoint models, so run it here): MediaPipe keypoints and camera
+    rotations of ``--video`` (default ``../shared/samples/dumbbell_squat.mp4``), played forwards
+    and backwards until ``--frames`` frames, written to ``--inputs`` (.npz, no pickle). Without it:
+    read ``--inputs`` and time the fit; ``fit_s`` is what ``reconstruct_human`` reports as
+    ``timings['fit_s']`` (both fits), ``fit_world_s`` the whole call (skeleton linearisation and
+    the final forward kinematics too). ``--warmup-frames`` first runs an untimed fit of that many
+    frames (CUDA context, kernels, allocator)."""
+    import dataclasses
+
+    import numpy as np
+
+    from hahoi_batch.perception.mediapipe import SequenceKeypoints
+
+    inputs = Path(args.inputs)
+    if args.prepare_only:
+        from hahoi_batch.perception.camera_motion import CameraMotion, rotation_angles_deg
+        from hahoi_batch.perception.mediapipe import MediaPipeKeypoints
+        from hahoi_batch.stages.human import intrinsics_prior
+        from hahoi_batch.stages.human_config import HumanConfig
+        from hahoi_batch.video import iter_frames, probe
+
+        video = Path(args.video) if args.video else Path(__file__).resolve().parents[1].parent / "shared" / "samples" / "dumbbell_squat.mp4"
+        cfg = HumanConfig()
+        info = probe(video)
+        K = intrinsics_prior(info.width, info.height, cfg.hfov_deg)
+        motion = CameraMotion(K, cfg.camera_motion)
+        det = MediaPipeKeypoints(cfg.keypoints.models_dir, num_threads=cfg.keypoints.threads, hands=cfg.keypoints.hands)
+        det.reset()
+        frames = []
+        t0 = time.perf_counter()
+        for _, _, rgb in iter_frames(video):
+            fk = det.process(rgb)
+            motion.update(rgb, fk.mask)
+            fk.mask = None
+            frames.append(fk)
+        kp_s = time.perf_counter() - t0
+        kp = SequenceKeypoints.stack(frames, info.times[: len(frames)], keep_masks=False)
+        n = len(kp)
+        times = np.asarray(info.times[:n], np.float64)
+        fps = (n - 1) / (times[-1] - times[0]) if n > 1 and times[-1] > times[0] else info.fps
+        estimate = motion.rotations()[:n]
+        turned = float(rotation_angles_deg(estimate).max())
+        rotations = estimate if turned > cfg.camera_motion.static_below_deg else np.tile(np.eye(3), (n, 1, 1))
+        cycle = np.concatenate([np.arange(n), np.arange(n - 2, 0, -1)]) if n > 2 else np.arange(n)
+        idx = np.resize(cycle, args.frames)
+        arrays = {f"kp.{f.name}": getattr(kp, f.name)[idx] for f in dataclasses.fields(kp)
+                  if f.name not in ("width", "height", "times", "masks")}
+        arrays.update({"kp.times": np.arange(args.frames) / fps, "K": K, "rotations": rotations[idx], "source_index": idx})
+        meta = {"video": video.name, "width": kp.width, "height": kp.height, "fps": fps, "source_frames": n,
+                "frames": args.frames, "camera_rotation_max_deg": turned, "present_fraction": float(kp.present[idx].mean())}
+        inputs.parent.mkdir(parents=True, exist_ok=True)
+        _npz_meta(inputs, arrays, meta)
+        return {"bench": "human-fit-prepare", "inputs": str(inputs), "bytes": inputs.stat().st_size,
+                "keypoints_s": round(kp_s, 1), "keypoints_ms_per_frame": round(1000 * kp_s / n, 1), **meta}
+
+    import torch
+
+    from hahoi_batch.stages.human import fit_world
+    from hahoi_batch.stages.human_config import HumanConfig
+
+    z = np.load(inputs, allow_pickle=False)
+    meta = json.loads(str(z["meta"]))
+    kw = {k[3:]: z[k] for k in z.files if k.startswith("kp.")}
+    kp_all = SequenceKeypoints(width=int(meta["width"]), height=int(meta["height"]), masks=None, **kw)
+    T = min(args.frames, len(kp_all)) if args.frames else len(kp_all)
+    K, rotations, fps = z["K"], z["rotations"], float(meta["fps"])
+
+    def head(n):
+        return SequenceKeypoints(width=kp_all.width, height=kp_all.height, masks=None,
+                                 **{k: v[:n] for k, v in kw.items()})
+
+    t0 = time.perf_counter()
+    body, skinning = _device_body(args.skinning)
+    load_s = time.perf_counter() - t0
+    config = HumanConfig.model_validate({"fit": {"device": args.device, **({"threads": args.threads} if args.threads else {})}})
+    result = {"bench": "human-fit", "device": args.device, "frames": T, "video": meta["video"], "source_frames": meta["source_frames"],
+              "size": f"{kp_all.width}x{kp_all.height}", "iterations": {"stages": list(config.fit.iterations), "ik": config.fit.ik_iterations,
+                                                                         "world": config.fit.world_iterations},
+              "skinning": skinning, "body_load_s": round(load_s, 1), "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
+              "git": _git_state()}
+    if args.device.startswith("cuda") and torch.cuda.is_available():
+        result["device_name"] = torch.cuda.get_device_name(0)
+    if args.warmup_frames:
+        t0 = time.perf_counter()
+        n = min(args.warmup_frames, T)
+        fit_world(head(n), K, fps, body, config, camera_rotations=rotations[:n])
+        _cuda_sync(args.device)
+        result["warmup"] = {"frames": n, "s": round(time.perf_counter() - t0, 2)}
+        print("partial " + json.dumps(result["warmup"]), flush=True)
+    runs = []
+    for _ in range(args.repeats):
+        lines = []
+        t0 = time.perf_counter()
+        fit, frame, track = fit_world(head(T), K, fps, body, config, log=lines.append, camera_rotations=rotations[:T])
+        _cuda_sync(args.device)
+        wall = time.perf_counter() - t0
+        reproj = float(np.nanmedian(fit.reproj_px)) if np.isfinite(fit.reproj_px).any() else None
+        run = {"fit_s": round(fit.seconds, 2), "fit_world_s": round(wall, 2), "fit_ms_per_frame": round(1000 * fit.seconds / T, 2),
+               "reproj_median_px": None if reproj is None else round(reproj, 2),
+               "reproj_median_frac": None if reproj is None else round(reproj / kp_all.height, 4),
+               "present_fraction": round(float(fit.observed.mean()), 3), "up_source": frame.up_source,
+               "finite": bool(np.isfinite(track.joint_pos).all()), "shape": [round(float(v), 3) for v in fit.shape], "log": lines}
+        if str(args.device).startswith("cuda") and torch.cuda.is_available():
+            run["cuda_max_mem_mb"] = round(torch.cuda.max_memory_allocated() / 2**20)
+        print("partial " + json.dumps(run), flush=True)
+        runs.append(run)
+    result["runs"] = runs
+    result["torch_threads"] = torch.get_num_threads()
+    result["fit_s"] = min(r["fit_s"] for r in runs)
+    result["fit_world_s"] = min(r["fit_world_s"] for r in runs)
+    result["target_s"] = 30.0
+    return result
+
+
+def bench_object_track(args) -> dict:
+    """Issue #7: the object stage's tracker on rendered synthetic videos at ``--size`` with the
+    ground-truth human as the anchor and the renderer's masks as precomputed masks (the
+    ``exact-masks`` case of ``bench object``), through ``stages.object.reconstruct_object`` with
+    ``ObjectConfig.device = --device`` (Warp renderer of the occluder and of the tracker's
+    hypotheses). ``track_fps`` is the stage's own ``timings['track_fps']`` (frames / tracking
+    seconds); ``occluder_fps`` the body occluder's rendering, which precedes it.
+
+    ``--prepare-only`` (needs the body model and the video renderer, so run it here): renders the
+    cases into ``--inputs`` (a folder: per case ``inputs.npz`` with the human, camera, sidecar and
+    ground-truth object poses, plus the renderer's ``masks.npz`` and the ``object.ply`` template).
+    ``--warmup`` untimed frames of the first case run first (Warp kernel compilation)."""
+    import shutil
+    import statistics
+
+    import numpy as np
+
+    root = Path(args.inputs)
+    W, H = (int(v) for v in args.size.split("x"))
+    if args.prepare_only:
+        from hahoi_batch.bodies import load_body
+        from hahoi_batch.stages.ingest import read_sidecar
+        from hahoi_batch.synth.motion import SynthSpec, generate
+        from hahoi_batch.synth.video import render_sequence
+
+        body = load_body("anny")
+        cases = []
+        root.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            for k, (spec_s, camera) in enumerate(zip(args.motions, args.cameras * len(args.motions))):
+                motion, obj = spec_s.split("/")
+                seq = generate(SynthSpec.from_dict({"seed": 200 + k, "motion": motion, "object": obj, "frames": args.frames,
+                                                    "width": W, "height": H}), body)
+                t0 = time.perf_counter()
+                r = render_sequence(seq, body, Path(tmp) / camera, size=(W, H), camera=camera, ground_truth=False)
+                render_s = time.perf_counter() - t0
+                gt = r.sequence.trajectories["kinematic"]
+                name = f"{k:02d}_{motion}_{obj}_{camera}"
+                d = root / name
+                d.mkdir(exist_ok=True)
+                shutil.copy(r.masks, d / "masks.npz")
+                sc = read_sidecar(r.sidecar)
+                shutil.copy(sc["object"]["template"], d / "object.ply")
+                sc["object"]["template"] = "object.ply"
+                sc.pop("precomputed", None)
+                arrays = {f"body.{f}": getattr(gt.body, f) for f in ("shape", "root_pos", "root_quat", "joint_rot", "joint_pos", "hand_pos")}
+                arrays.update({"camera.intrinsics": gt.camera.intrinsics, "camera.world_to_camera": gt.camera.world_to_camera,
+                               "gt.pos": gt.object.pos, "gt.quat": gt.object.quat,
+                               "mesh.vertices": np.asarray(seq.mesh.vertices), "mesh.faces": np.asarray(seq.mesh.faces)})
+                meta = {"case": name, "sequence": seq.sequence_id, "motion": motion, "object": obj, "camera": camera,
+                        "frames": gt.num_frames, "fps": seq.fps, "width": gt.camera.width, "height": gt.camera.height, "sidecar": sc}
+                _npz_meta(d / "inputs.npz", arrays, meta)
+                size = sum(p.stat().st_size for p in d.iterdir())
+                cases.append({"case": name, "frames": gt.num_frames, "render_s": round(render_s, 1), "bytes": size})
+                print("partial " + json.dumps(cases[-1]), flush=True)
+        return {"bench": "object-track-prepare", "inputs": str(root), "size": args.size, "cases": cases}
+
+    from hahoi_batch.geometry.symmetry import rotation_error_deg, symmetries
+    from hahoi_batch.stages.human import HumanResult
+    from hahoi_batch.stages.object import ObjectConfig, reconstruct_object
+    from hahoi_batch.structures import BodyTrack, Camera
+
+    t0 = time.perf_counter()
+    body, skinning = _device_body(args.skinning)
+    load_s = time.perf_counter() - t0
+    overrides = json.loads(args.config) if args.config else {}
+    config = ObjectConfig.model_validate({**overrides, "device": args.device})
+
+    def load_case(d: Path):
+        z = np.load(d / "inputs.npz", allow_pickle=False)
+        meta = json.loads(str(z["meta"]))
+        T = int(meta["frames"])
+        bt = BodyTrack(**{k[5:]: z[k] for k in z.files if k.startswith("body.")})
+        cam = Camera(intrinsics=z["camera.intrinsics"], world_to_camera=z["camera.world_to_camera"],
+                     width=int(meta["width"]), height=int(meta["height"]))
+        human = HumanResult(body=bt, camera=cam, times=np.arange(T) / float(meta["fps"]), observed=np.ones(T, bool),
+                            stance=np.zeros((T, 4), bool))
+        sc = json.loads(json.dumps(meta["sidecar"]))
+        sc["object"]["template"] = str(d / sc["object"]["template"])
+        sc["precomputed"] = {"masks": str(d / "masks.npz")}
+        return z, meta, human, sc
+
+    import warp as wp
+
+    wp.config.quiet = True
+    dev = wp.get_device(args.device)
+    result = {"bench": "object-track", "device": args.device, "device_name": dev.name if dev.is_cuda else "cpu", "size": args.size,
+              "skinning": skinning, "body_load_s": round(load_s, 1), "warp": wp.__version__,
+              "tracker": {k: getattr(config.tracker, k) for k in ("hypotheses", "rounds", "elites", "render_size", "register_yaws", "register_keep")},
+              "occluder_max_side": config.occluder_max_side, "git": _git_state(), "rows": []}
+    dirs = sorted(p for p in root.iterdir() if (p / "inputs.npz").exists())
+    if args.cases:
+        dirs = dirs[: args.cases]
+    if args.warmup and dirs:
+        from hahoi_batch.perception.object_tracker import ObjectTracker
+        from hahoi_batch.perception.precomputed_object import load_object_masks
+        from hahoi_batch.stages.object import BodyOccluder, canonical_mesh
+
+        t0 = time.perf_counter()
+        z, meta, human, sc = load_case(dirs[0])
+        n = min(args.warmup, len(human.times))
+        masks = load_object_masks(sc["precomputed"]["masks"], len(human.times), human.camera.width, human.camera.height)
+        occ = BodyOccluder(body, human.body, human.camera, config.occluder_max_side, device=config.device)
+        mesh, _ = canonical_mesh(sc, config)
+        tr = ObjectTracker(mesh, config.tracker, device=config.device)
+        K, E = human.camera.intrinsics.astype(np.float64), human.camera.world_to_camera.astype(np.float64)
+        for t in range(n):
+            occ.render(t)
+            hint = float(np.linalg.norm(E[t][:, :3] @ human.body.root_pos[t].astype(np.float64) + E[t][:, 3]))
+            tr.update(masks[t], K[t], E[t], occ.full(t), None, hint, hands=human.body.hand_pos[t].astype(np.float64))
+        wp.synchronize_device(args.device)
+        result["warmup"] = {"frames": n, "s": round(time.perf_counter() - t0, 2)}
+        print("partial " + json.dumps(result["warmup"]), flush=True)
+    for d in dirs:
+        z, meta, human, sc = load_case(d)
+        T = len(human.times)
+        t0 = time.perf_counter()
+        res = reconstruct_object(d / "video.mp4", human, body, sc, config)
+        wp.synchronize_device(args.device)
+        wall = time.perf_counter() - t0
+        gt_pos, gt_quat = z["gt.pos"].astype(np.float64), z["gt.quat"].astype(np.float64)
+        sym = symmetries(z["mesh.vertices"], z["mesh.faces"])
+        terr = np.linalg.norm(res.track.pos - gt_pos, axis=1)
+        rerr = rotation_error_deg(res.track.quat, gt_quat, sym)
+        row = {"case": meta["case"], "frames": T, "size": f"{meta['width']}x{meta['height']}",
+               "track_fps": round(res.timings["track_fps"], 2), "track_s": round(res.timings["track_s"], 2),
+               "occluder_fps": round(T / res.timings["masks_s"], 1), "wall_s": round(wall, 2),
+               "trans_cm": round(100 * float(np.median(terr)), 1), "rot_deg": round(float(np.median(rerr)), 1),
+               "mean_health": round(res.qc["mean_health"], 3), "reregistrations": int(res.qc["reregistrations"]),
+               "interpolated": round(res.qc["interpolated_share"], 3)}
+        print("partial " + json.dumps(row), flush=True)
+        result["rows"].append(row)
+    if result["rows"]:
+        result["track_fps_median"] = statistics.median(r["track_fps"] for r in result["rows"])
+        frames = sum(r["frames"] for r in result["rows"])
+        result["track_fps_overall"] = round(frames / sum(r["track_s"] for r in result["rows"]), 2)
+    result["target_fps"] = 30.0
+    return result
+
+
 def bench_physics(args) -> dict:
     """Simulation throughput of ``HOIEnv`` (CUDA graph step loop on CUDA devices) for each world
     count, then PPO with the paper's defaults (``ppo.num_envs`` worlds per sequence) on synthetic
@@ -468,10 +780,33 @@ def main() -> None:
     ob.add_argument("--motions", nargs="+", default=["lift/box", "carry/box", "push/box", "lift/cylinder"], help="synthetic motion/object pairs")
     ob.add_argument("--cameras", nargs="+", default=["static", "handheld"], help="synthetic camera kinds")
     ob.add_argument("--modes", nargs="+", default=["template", "exact-masks", "primitive"], help="template (default masks), exact-masks, primitive")
+    hf = sub.add_parser("human-fit", help="issue #6: the fit of a long keypoint sequence (GPU machine: --device cuda)")
+    hf.add_argument("--inputs", required=True, help="keypoints .npz: read it or, with --prepare-only, write it")
+    hf.add_argument("--prepare-only", action="store_true", help="detect keypoints of --video (needs the models) into --inputs")
+    hf.add_argument("--video", help="source video of --prepare-only (default ../shared/samples/dumbbell_squat.mp4)")
+    hf.add_argument("--frames", type=int, default=1500, help="frames (prepare: played forwards and backwards up to this; run: at most this)")
+    hf.add_argument("--device", default="cuda", help="torch device of the fit (FitConfig.device)")
+    hf.add_argument("--threads", type=int, default=None, help="torch threads (FitConfig.threads; default torch's)")
+    hf.add_argument("--warmup-frames", type=int, default=0, help="untimed fit of this many frames first (0: none)")
+    hf.add_argument("--repeats", type=int, default=1)
+    hf.add_argument("--skinning", default="auto", choices=["auto", "default", "lbs"], help="Anny skinning (auto: torch LBS where Warp has no CPU compiler)")
+    ot = sub.add_parser("object-track", help="issue #7: tracker frames/s on rendered clips (GPU machine: --device cuda:0)")
+    ot.add_argument("--inputs", required=True, help="folder of rendered cases: read it or, with --prepare-only, write it")
+    ot.add_argument("--prepare-only", action="store_true", help="render the cases (needs the body model) into --inputs")
+    ot.add_argument("--frames", type=int, default=90, help="frames of each synthetic sequence (prepare)")
+    ot.add_argument("--size", default="640x480", help="rendered video size WxH (prepare)")
+    ot.add_argument("--motions", nargs="+", default=["lift/box", "carry/box"], help="synthetic motion/object pairs (prepare)")
+    ot.add_argument("--cameras", nargs="+", default=["static", "handheld"], help="camera of each case, cycled (prepare)")
+    ot.add_argument("--device", default="cuda:0", help="Warp device (ObjectConfig.device)")
+    ot.add_argument("--cases", type=int, default=0, help="only the first N cases (0: all)")
+    ot.add_argument("--warmup", type=int, default=0, help="untimed tracked frames of the first case first (kernel compilation)")
+    ot.add_argument("--config", help="ObjectConfig overrides as JSON")
+    ot.add_argument("--skinning", default="auto", choices=["auto", "default", "lbs"], help="Anny skinning (auto: torch LBS where Warp has no CPU compiler)")
     args = p.parse_args()
     if args.bench == "physics" and args.prepare_only and not args.problems:
         p.error("--prepare-only needs --problems FILE")
-    benches = {"bench_contract": bench_contract, "bench_runner": bench_runner, "bench_physics": bench_physics, "bench_human": bench_human, "bench_object": bench_object}
+    benches = {"bench_contract": bench_contract, "bench_runner": bench_runner, "bench_physics": bench_physics, "bench_human": bench_human, "bench_object": bench_object,
+               "bench_human-fit": bench_human_fit, "bench_object-track": bench_object_track}
     result = benches[f"bench_{args.bench}"](args)
     result["machine"] = machine()
     result["date"] = time.strftime("%Y-%m-%d")

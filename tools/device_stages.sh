@@ -1,0 +1,92 @@
+#!/usr/bin/env bash
+# Human fit (issue #6) and object tracker (issue #7) timings on the GPU machine (device tool `run`).
+#
+# The machine has Python 3.12 + torch (CUDA), opencv, scipy, pillow, pyyaml, requests, safetensors,
+# but no warp-lang, pydantic, trimesh, roma or anny, no body-model cache, no network. What travels
+# (all git-ignored, each carry <= 64 MiB with the working tree):
+#   .relay1, .relay2, .relay3  warp-lang (CUDA build only, no warp-clang), pydantic, trimesh, ... as for
+#                              tools/device_physics.sh (python3 ../shared/device/prepare.py ...;
+#                              ../shared/device/assemble.py copied to .relay3/)
+#   .relay4/anny.tar.xz        the body model, cut to what the fit and the occluder read: anny's *.py,
+#                              its dist-info, data/keypoints/coco.pth, and Anny's cache entry
+#                              v14/build_compact_model_data_*.safetensors (with it nothing else under
+#                              data/ is read; without it Anny rebuilds from ~100 MB of data/, minutes):
+#                                mkdir -p /tmp/annymin/site /tmp/annymin/cache/v14
+#                                (cd .venv/lib/python3.11/site-packages && find anny -name '*.py' -not -path 'anny/examples/*' \
+#                                   | tar cf - -T - | tar xf - -C /tmp/annymin/site && cp -r anny-0.6.2.dist-info /tmp/annymin/site/ \
+#                                   && mkdir -p /tmp/annymin/site/anny/data/keypoints && cp anny/data/keypoints/coco.pth /tmp/annymin/site/anny/data/keypoints/)
+#                                cp ~/.cache/anny/v14/build_compact_model_data_*.safetensors /tmp/annymin/cache/v14/
+#                                (cd /tmp/annymin && tar cf - site cache | xz -6 > .relay4/anny.tar.xz)
+#                              plus .relay4/roma-1.8.0-py3-none-any.whl (pip download --no-deps --only-binary=:all:
+#                              --python-version 3.12 --implementation cp roma==1.8.0 -d .relay4/)
+#   .relay5                    the inputs, built here (keypoints need the MediaPipe models, the cases the renderer):
+#                                python tools/bench.py human-fit --prepare-only --inputs .relay5/human_fit.npz --frames 1500
+#                                python tools/bench.py object-track --prepare-only --inputs .relay5/object --frames 90 --size 640x480
+#                              (dumbbell_squat.mp4 played forwards and backwards to 1,500 frames; lift/box static and
+#                              carry/box hand-held, 90 frames each at 640x480, with the renderer's masks and the template)
+#   (.relay6, .relay7          opencv-python-headless / scipy cp312 wheels, only if call 1's probe says they are missing)
+#
+# Calls (back to back: the machine stays warm ~30 s after a call; if it was given back, start again at call 1):
+#   call 1: carry [".relay1"]  command: mkdir -p /root/stash && cp .relay1/* /root/stash/ && bash tools/device_stages.sh probe
+#   call 2: carry [".relay2"]  command: mkdir -p /root/stash && cp .relay2/* /root/stash/
+#   call 3: carry [".relay3", ".relay4", ".relay5"]  command: bash tools/device_stages.sh
+#   (optional) call 4: carry [".relay3"]  command: BENCH_TIMEOUT=480 TRAIN_SECONDS=100 TRAIN_SEQUENCES=2 bash tools/device_physics.sh
+# Results: the JSON lines of the output (the last line of each bench) and $OUT/human_fit.log, $OUT/object_track.log
+# ("partial ..." lines as each part finishes), $OUT/human_fit_cpu.log with CPU_FIT_TIMEOUT > 0.
+# Knobs: FIT_TIMEOUT (s, default 240), TRACK_TIMEOUT (s, default 200), CPU_FIT_TIMEOUT (s, 0 = skip the fit on
+# the machine's CPU cores), FIT_FRAMES (default 1500), FIT_REPEATS (default 2), FIT_DEVICE / TRACK_DEVICE (default
+# cuda / cuda:0; cpu for a dry run elsewhere). Keep the call under 600 s.
+set -o pipefail
+OUT=${OUT:-/tmp/out}
+mkdir -p "$OUT"
+export PYTHONUNBUFFERED=1
+
+if [ "$1" = probe ]; then
+  nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
+  python3 - <<'EOF'
+import importlib, sys
+print("python", sys.version.split()[0])
+for m in ["numpy", "torch", "cv2", "scipy", "PIL", "yaml", "requests", "safetensors", "pydantic", "trimesh", "roma",
+          "warp", "anny", "jsonschema", "fsspec", "pyarrow", "av", "zstandard", "typing_extensions"]:
+    try:
+        mod = importlib.import_module(m)
+        print(f"probe {m} {getattr(mod, '__version__', 'ok')}")
+    except Exception as e:
+        print(f"probe {m} MISSING ({type(e).__name__}: {e})")
+EOF
+  exit 0
+fi
+
+# 1. warp & co. (reused when an earlier call on this warm machine assembled them)
+if [ ! -f /tmp/site/warp/bin/warp.so ]; then
+  find .relay3 -maxdepth 1 -type f -exec cp {} /root/stash/ \; || exit 1
+  python3 .relay3/assemble.py /root/stash /tmp/site || exit 1
+fi
+for w in .relay6/*.whl .relay7/*.whl; do  # contingency wheels, when carried
+  [ -f "$w" ] && python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site "$w"
+done
+# 2. the body model and roma
+if [ ! -d /tmp/annymin/site/anny ]; then
+  mkdir -p /tmp/annymin && python3 -c "import tarfile; tarfile.open('.relay4/anny.tar.xz').extractall('/tmp/annymin')" || exit 1
+fi
+python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/annymin/site .relay4/roma-*.whl 2>&1 | grep -v "already exists"
+export PYTHONPATH=/tmp/annymin/site:/tmp/site:$PWD ANNY_CACHE_DIR=/tmp/annymin/cache
+python3 -c "import warp, torch, anny, roma, pydantic, trimesh, cv2, scipy; print('warp', warp.__version__, 'torch', torch.__version__, 'cuda', torch.cuda.is_available(), 'cv2', cv2.__version__)" || exit 1
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
+
+# 3. issue #6: the fit of 1,500 frames on CUDA (an untimed 100-frame fit first)
+timeout "${FIT_TIMEOUT:-240}" python3 tools/bench.py human-fit --inputs .relay5/human_fit.npz --device "${FIT_DEVICE:-cuda}" \
+    --frames "${FIT_FRAMES:-1500}" --warmup-frames 100 --repeats "${FIT_REPEATS:-2}" 2>&1 | tee "$OUT/human_fit.log"
+echo "human-fit exit ${PIPESTATUS[0]}"
+
+# 4. issue #7: tracker frames/s at 640x480 on cuda:0 (10 untimed frames first: Warp kernel compilation)
+timeout "${TRACK_TIMEOUT:-200}" python3 tools/bench.py object-track --inputs .relay5/object --device "${TRACK_DEVICE:-cuda:0}" --warmup 10 2>&1 \
+    | grep -v -e '^Module ' | tee "$OUT/object_track.log"
+echo "object-track exit ${PIPESTATUS[0]}"
+
+# 5. (optional) the same fit on this machine's CPU cores, for comparison
+if [ "${CPU_FIT_TIMEOUT:-0}" -gt 0 ]; then
+  timeout "$CPU_FIT_TIMEOUT" python3 tools/bench.py human-fit --inputs .relay5/human_fit.npz --device cpu \
+      --frames "${FIT_FRAMES:-1500}" 2>&1 | tee "$OUT/human_fit_cpu.log"
+  echo "human-fit cpu exit ${PIPESTATUS[0]}"
+fi
