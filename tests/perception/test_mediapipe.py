@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import cv2
 import numpy as np
@@ -316,28 +315,12 @@ def _to_640x480(frame):
     return cv2.resize(canvas, (640, 480), interpolation=cv2.INTER_AREA)
 
 
-def test_speed_640x480(cache, capsys):
-    """Median ms per 640x480 frame with ROI re-use, with and without hands, on both clips.
-
-    dumbbell_squat: both hands in view and tracked; table_lift: hands mostly hidden, so the hand
-    model is retried from the pose every frame (the slow case).
-    """
-    medians = {}
+def test_roi_is_reused_between_frames(cache):
+    """The body detector runs on the first frame and when tracking is lost, not on every frame: the
+    landmark ROI of one frame seeds the next (speed is measured by ``tools/bench.py human``, not
+    here: timings on a shared machine are no test)."""
     for name in ("dumbbell_squat.mp4", "table_lift.mp4"):
-        frames = [_to_640x480(f) for i, _, f in iter_frames(sample(name)) if i < 80]
-        for hands in (True, False):
-            det = MediaPipeKeypoints(cache, hands=hands)
-            det.process(frames[0])  # warm-up
-            det.reset()
-            times = []
-            for f in frames:
-                t0 = time.perf_counter()
-                det.process(f)
-                times.append(time.perf_counter() - t0)
-            medians[name, hands] = 1000 * float(np.median(times))
-    with capsys.disabled():
-        for name in ("dumbbell_squat.mp4", "table_lift.mp4"):
-            print(f"\nkeypoints 640x480 {name}, {mp._default_threads()} threads: median {medians[name, True]:.1f} ms/frame "
-                  f"with hands, {medians[name, False]:.1f} ms/frame body + mask only")
-    assert medians["dumbbell_squat.mp4", True] < 100.0
-    assert max(medians["dumbbell_squat.mp4", False], medians["table_lift.mp4", False]) < 50.0
+        det = MediaPipeKeypoints(cache, hands=False)
+        out = [det.process(_to_640x480(f)) for i, _, f in iter_frames(sample(name)) if i < 40]
+        assert out[0].detected and np.mean([k.present for k in out]) > 0.9, name
+        assert sum(k.detected for k in out) <= 4, (name, [k.detected for k in out])
