@@ -4,21 +4,25 @@
 # Paths are relative to this file. The corpus holds <id>/<id>.mp4 videos with <id>.mp4.json
 # sidecars (sequence id = ground-truth id, intrinsics, object category and template); its masks.npz,
 # depth.npz, camera.json and ground_truth/ are not inputs. The same corpus by hand:
-#   hahoi-batch synth out/benchmark-corpus --sequences 8 --frames 90 --seed 0 --camera orbit
-# NOTE: the pipeline has no video stages yet (human, object, contact), so every video ends as a
-# recorded 'UnsupportedInput' failure in out/benchmark/job_report.json and the evaluation reports
-# each sequence as missing; the job becomes the accuracy benchmark as those stages land.
+#   hahoi-batch synth out/benchmark-corpus --sequences 8 --frames 90 --seed 0 --camera static
+# Every stage that exists runs: human anchor, object follow (template from the sidecar), tau0,
+# physics (tiny CPU budget). The camera is static; `bench.py human` / `bench.py object` cover the
+# hand-held camera. Orbiting cameras (camera translation) are not supported by the human stage yet.
+# Scoring is against the rendered ground truth: tau_phys by default, tau0 with
+#   hahoi-batch evaluate out/benchmark --gt out/benchmark-corpus/ground_truth --kind kinematic
 name: benchmark
 corpus:
   inputs: [../out/benchmark-corpus]
   include: ["*.mp4"]
-  generate: {sequences: 8, frames: 90, seed: 0, render: true, size: 640x480, camera: orbit}
+  generate: {sequences: 8, frames: 90, seed: 0, render: true, size: 640x480, camera: static}
 output: ../out/benchmark
 evaluate_against: ../out/benchmark-corpus/ground_truth
 shard_size: 16
 stages:
   ingest: {resources: {num_cpus: 1}}
   synth: {resources: {num_cpus: 1}}
+  human: {resources: {num_cpus: 1}}
+  object: {resources: {num_cpus: 1}}
   physics: {sim: {device: cpu}, ppo: {num_envs: 4, max_iterations: 2, minibatch_size: 32, actor_hidden: [256, 256], critic_hidden: [256, 256]}}
   export: {resources: {num_cpus: 1}}
 retries: {max_attempts: 3, backoff_s: 0.5}
