@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
 # Human fit (issue #6) and object tracker (issue #7) timings on the GPU machine (device tool `run`).
 #
-# The machine has Python 3.12 + torch (CUDA), opencv, scipy, pillow, pyyaml, requests, safetensors,
-# but no warp-lang, pydantic, trimesh, roma or anny, no body-model cache, no network. What travels
+# The machine has Python 3.12 + torch (CUDA), opencv, scipy, pillow, pyyaml, requests, safetensors (KINDS.md's
+# package list; not yet seen by this script: call 1's probe prints them), but no warp-lang, pydantic, trimesh,
+# roma or anny, no body-model cache, no network. The fit and the tracker need cv2 and scipy (perception.mediapipe
+# and the tracker's crops import cv2, geometry.metrics scipy); av, ray, pyarrow, ai_edge_litert, mcap, pxr,
+# jsonschema are not needed (checked with an import blocker). What travels
 # (all git-ignored, each carry <= 64 MiB with the working tree):
 #   .relay1, .relay2, .relay3  warp-lang (CUDA build only, no warp-clang), pydantic, trimesh, ... as for
 #                              tools/device_physics.sh (python3 ../shared/device/prepare.py ...;
@@ -29,7 +32,10 @@
 # Calls (back to back: the machine stays warm ~30 s after a call; if it was given back, start again at call 1):
 #   call 1: carry [".relay1"]  command: mkdir -p /root/stash && cp .relay1/* /root/stash/ && bash tools/device_stages.sh probe
 #   call 2: carry [".relay2"]  command: mkdir -p /root/stash && cp .relay2/* /root/stash/
-#   call 3: carry [".relay3", ".relay4", ".relay5"]  command: bash tools/device_stages.sh
+#   (only if the probe says cv2 / scipy are missing: carry [".relay6"] / [".relay7"]  command:
+#    python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .relay6/*.whl   (.relay7/*.whl))
+#   call 3: carry [".relay3", ".relay4", ".relay5"]
+#           command: FIT_TIMEOUT=200 TRACK_TIMEOUT=180 CPU_FIT_TIMEOUT=120 bash tools/device_stages.sh
 #   (optional) call 4: carry [".relay3"]  command: BENCH_TIMEOUT=480 TRAIN_SECONDS=100 TRAIN_SEQUENCES=2 bash tools/device_physics.sh
 # Results: the JSON lines of the output (the last line of each bench) and $OUT/human_fit.log, $OUT/object_track.log
 # ("partial ..." lines as each part finishes), $OUT/human_fit_cpu.log with CPU_FIT_TIMEOUT > 0.
