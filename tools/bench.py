@@ -66,8 +66,11 @@ def bench_contract(args) -> dict:
     write_s = time.perf_counter() - t0
     frames = args.sequences * args.frames
     size = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
-    code = ("import resource,sys,time;from hahoi_batch.validate import validate;t=time.perf_counter();"
-            "r=validate(sys.argv[1]);print(r.ok, time.perf_counter()-t, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+    # peak RSS from VmHWM: ru_maxrss survives execve on Linux, so it would report this (parent) process's
+    # footprint at fork time instead of the validator's
+    code = ("import re,sys,time;from hahoi_batch.validate import validate;t=time.perf_counter();"
+            "r=validate(sys.argv[1]);d=time.perf_counter()-t;"
+            "print(r.ok, d, re.search(r'VmHWM:\\s+(\\d+)', open('/proc/self/status').read()).group(1))")
     out = subprocess.run([sys.executable, "-c", code, str(root)], capture_output=True, text=True, check=True).stdout.split()
     ok, validate_s, rss_kb = out[0] == "True", float(out[1]), int(out[2])
     return {
