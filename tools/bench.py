@@ -93,8 +93,10 @@ def bench_runner(args) -> dict:
     for i in range(args.sequences):
         m = motions[i % 4]
         (corpus / f"s{i:06d}.synth.json").write_text(json.dumps({"seed": i, "motion": m, "object": "chair" if m == "sit" else "box", "frames": args.frames}))
+    # the runner's own work (ingest, synth, shards): physics with the paper's defaults (512 worlds,
+    # 2000 PPO updates) would be the whole measurement on a CPU
     job = {"name": "bench", "corpus": {"inputs": [str(corpus)]}, "output": str(tmp / "out"), "shard_size": args.shard_size,
-           "progress_interval_s": 30}
+           "progress_interval_s": 30, "stages": {"physics": {"enabled": False}}}
     (tmp / "job.yaml").write_text(yaml.safe_dump(job))
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "hahoi_batch.cli", "convert", str(tmp / "job.yaml"), "--no-validate"],
