@@ -463,17 +463,13 @@ def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H,
         log(f"object scale: reference frames {ref.tolist()}")
     if depth is None:
         scales = np.linspace(config.scale.lo, config.scale.hi, config.scale.steps)
-        tcfg = config.tracker.model_copy(update={"rounds": 2})
         scores = np.zeros((len(scales), len(ref)))
         for i, s in enumerate(scales):
-            tr = ObjectTracker(_scaled(mesh, s), tcfg, device=config.device)
-            for j, t in enumerate(ref):
-                tr.set_hands(hands[t])
+            start = result.poses[ref].copy()
+            for j, t in enumerate(ref):  # scaled about the camera: the silhouette keeps its size
                 cam = -E[t][:, :3].T @ E[t][:, 3]
-                p = result.poses[t].copy()
-                p[:3] = cam + s * (p[:3] - cam)
-                best, h, _ = tr.refine(p, masks[t], K[t], E[t], occ(t))
-                scores[i, j] = h - float(tr.support_cost(best)[0])
+                start[j, :3] = cam + s * (start[j, :3] - cam)
+            _, scores[i] = _refine_reference(_scaled(mesh, s), start, ref, masks, occ, K, E, None, hands, config)
         med = np.median(scores, axis=1)
         if log:
             log("object scale scores: " + ", ".join(f"{s:.2f}:{m:.3f}" for s, m in zip(scales, med)))
@@ -493,16 +489,24 @@ def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H,
         # the box to make up for its wrong size)
         scaled = _scaled(mesh, s)
         poses = _depth_aligned(scaled, poses, K[ref], E[ref], W, H, masks[ref], depth[ref], config.device)
-        tr = ObjectTracker(scaled, config.tracker.model_copy(update={"rounds": 2}), device=config.device)
-        out = []
-        for n, t in enumerate(ref):
-            tr.set_hands(hands[t])
-            out.append(tr.refine(poses[n], masks[t], K[t], E[t], occ(t), depth[t])[0])
-        return np.stack(out)
+        return _refine_reference(scaled, poses, ref, masks, occ, K, E, depth, hands, config)[0]
 
     est = estimate_scale(mesh, result.poses[ref], K[ref], E[ref], W, H, masks[ref], depth[ref], config.scale,
                          reregister=reregister, device=config.device, align=align)
     return float(est.scale), bool(est.reregistered)
+
+
+def _refine_reference(mesh, poses, ref, masks, occ, K, E, depth, hands, config: ObjectConfig):
+    """Poses (N, 7) of the reference frames ``ref`` refined with ``mesh`` (2 tracker rounds, on
+    mask and depth when given) -> (refined poses (N, 7), scores (N,): health minus the floor and
+    support terms)."""
+    tr = ObjectTracker(mesh, config.tracker.model_copy(update={"rounds": 2}), device=config.device)
+    out, scores = np.zeros((len(ref), 7)), np.zeros(len(ref))
+    for n, t in enumerate(ref):
+        tr.set_hands(hands[t])
+        out[n], h, _ = tr.refine(poses[n], masks[t], K[t], E[t], occ(t), None if depth is None else depth[t])
+        scores[n] = h - float(tr.support_cost(out[n])[0])
+    return out, scores
 
 
 def _depth_aligned(mesh, poses, K, E, W, H, masks, depth, device=None) -> np.ndarray:
