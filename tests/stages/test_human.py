@@ -68,8 +68,9 @@ def test_cli_human(anny, cache, tmp_path, capsys, monkeypatch):
     assert "bad.mp4" in capsys.readouterr().err
 
 
-def _write(path, frames, fps=30, rotate_90=False):
-    """An H.264 MP4 of RGB frames; ``rotate_90``: the track's display matrix says 'turn 90 degrees
+def _write(path, frames, fps=30, rotate_90=False, lossless=False):
+    """An H.264 MP4 of RGB frames (``lossless``: 4:4:4 at qp 0, so a rotated copy decodes to exactly the
+    rotated pixels and the comparison sees only the rotation handling); ``rotate_90``: the track's display matrix says 'turn 90 degrees
     clockwise to show', as phones write portrait video (PyAV cannot set it, so the tkhd box's
     matrix is patched)."""
     import struct
@@ -80,6 +81,9 @@ def _write(path, frames, fps=30, rotate_90=False):
         s = c.add_stream("libx264" if "libx264" in av.codecs_available else "mpeg4", rate=fps)
         s.height, s.width = frames[0].shape[:2]
         s.pix_fmt = "yuv420p"
+        if lossless and s.codec_context.name == "libx264":
+            # 4:4:4 too: 4:2:0 chroma siting is not symmetric under a 90-degree turn
+            s.pix_fmt, s.options = "yuv444p", {"qp": "0"}
         for img in frames:
             for pkt in s.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")):
                 c.mux(pkt)
@@ -105,19 +109,25 @@ def clip():
 def test_rotated_phone_video_gives_the_same_fit(anny, cache, clip, tmp_path):
     """A copy stored sideways with a 'rotate 90' tag (as phones write portrait video) decodes
     upright and fits like the upright copy."""
+    import av
+
     from hahoi_batch.video import iter_frames
 
+    if "libx264" not in av.codecs_available:
+        pytest.skip("PyAV without libx264: no lossless encode to compare exactly")
     upright, sideways = tmp_path / "upright.mp4", tmp_path / "sideways.mp4"
-    _write(upright, clip)
-    _write(sideways, [np.rot90(f, k=1) for f in clip], rotate_90=True)
+    _write(upright, clip, lossless=True)
+    _write(sideways, [np.rot90(f, k=1) for f in clip], rotate_90=True, lossless=True)
     first = next(iter_frames(sideways))[2]
-    assert first.shape == clip[0].shape and np.abs(first.astype(int) - clip[0]).mean() < 8
+    assert first.shape == clip[0].shape
+    assert np.array_equal(first, next(iter_frames(upright))[2])
     config = HumanConfig.model_validate({"keypoints": {"hands": False}})
     a = reconstruct_human(upright, anny, config, detector=MediaPipeKeypoints(cache, hands=False))
     b = reconstruct_human(sideways, anny, config, detector=MediaPipeKeypoints(cache, hands=False))
     assert (a.camera.width, a.camera.height) == (b.camera.width, b.camera.height)
+    # the same pixels give the same fit; a mishandled tag gives a body lying on its side (metres)
     diff = np.linalg.norm(a.body.joint_pos - b.body.joint_pos, axis=-1)
-    assert np.median(diff) < 0.03, np.median(diff)
+    assert diff.max() < 1e-4, diff.max()
 
 
 @pytest.mark.slow
