@@ -37,6 +37,10 @@
 #   call 3: carry [".relay3", ".relay4", ".relay5"]
 #           command: FIT_TIMEOUT=200 TRACK_TIMEOUT=180 CPU_FIT_TIMEOUT=120 bash tools/device_stages.sh
 #   (optional) call 4: carry [".relay3"]  command: BENCH_TIMEOUT=480 TRAIN_SECONDS=100 TRAIN_SEQUENCES=2 bash tools/device_physics.sh
+# Fit only, in one call (when device time is short): Anny falls back to torch LBS skinning without warp, and the
+# fit needs neither trimesh nor warp, so .relay8 (pydantic, pydantic-core, annotated-types, typing-inspection
+# wheels, copied from .relay1-3) replaces .relay1-3:
+#   carry [".relay4", ".relay5", ".relay8"]  command: FIT_TIMEOUT=200 bash tools/device_stages.sh fit-only
 # Results: the JSON lines of the output (the last line of each bench) and $OUT/human_fit.log, $OUT/object_track.log
 # ("partial ..." lines as each part finishes), $OUT/human_fit_cpu.log with CPU_FIT_TIMEOUT > 0.
 # Knobs: FIT_TIMEOUT (s, default 240), TRACK_TIMEOUT (s, default 200), CPU_FIT_TIMEOUT (s, 0 = skip the fit on
@@ -64,7 +68,9 @@ EOF
 fi
 
 # 1. warp & co. (reused when an earlier call on this warm machine assembled them)
-if [ ! -f /tmp/site/warp/bin/warp.so ]; then
+if [ "$1" = fit-only ]; then
+  python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .relay8/*.whl 2>&1 | grep -v "already exists"
+elif [ ! -f /tmp/site/warp/bin/warp.so ]; then
   find .relay3 -maxdepth 1 -type f -exec cp {} /root/stash/ \; || exit 1
   python3 .relay3/assemble.py /root/stash /tmp/site || exit 1
 fi
@@ -77,13 +83,18 @@ if [ ! -d /tmp/annymin/site/anny ]; then
 fi
 python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/annymin/site .relay4/roma-*.whl 2>&1 | grep -v "already exists"
 export PYTHONPATH=/tmp/annymin/site:/tmp/site:$PWD ANNY_CACHE_DIR=/tmp/annymin/cache
-python3 -c "import warp, torch, anny, roma, pydantic, trimesh, cv2, scipy; print('warp', warp.__version__, 'torch', torch.__version__, 'cuda', torch.cuda.is_available(), 'cv2', cv2.__version__)" || exit 1
+if [ "$1" = fit-only ]; then
+  python3 -c "import torch, anny, roma, pydantic, cv2, scipy; print('torch', torch.__version__, 'cuda', torch.cuda.is_available(), 'cv2', cv2.__version__)" || exit 1
+else
+  python3 -c "import warp, torch, anny, roma, pydantic, trimesh, cv2, scipy; print('warp', warp.__version__, 'torch', torch.__version__, 'cuda', torch.cuda.is_available(), 'cv2', cv2.__version__)" || exit 1
+fi
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 
 # 3. issue #6: the fit of 1,500 frames on CUDA (an untimed 100-frame fit first)
 timeout "${FIT_TIMEOUT:-240}" python3 tools/bench.py human-fit --inputs .relay5/human_fit.npz --device "${FIT_DEVICE:-cuda}" \
     --frames "${FIT_FRAMES:-1500}" --warmup-frames 100 --repeats "${FIT_REPEATS:-2}" 2>&1 | tee "$OUT/human_fit.log"
 echo "human-fit exit ${PIPESTATUS[0]}"
+[ "$1" = fit-only ] && exit 0
 
 # 4. issue #7: tracker frames/s at 640x480 on cuda:0 (10 untimed frames first: Warp kernel compilation)
 timeout "${TRACK_TIMEOUT:-200}" python3 tools/bench.py object-track --inputs .relay5/object --device "${TRACK_DEVICE:-cuda:0}" --warmup 10 2>&1 \
