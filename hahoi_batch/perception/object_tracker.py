@@ -34,7 +34,12 @@ support prior: an object rests on the floor or in the hands, so the gap between 
 its nearest support (its lowest point above z = 0, or the nearest hand point off its surface)
 beyond ``support_tolerance`` costs ``support_penalty`` per centimetre. A silhouette alone barely
 constrains the object's distance along the viewing ray; the supports anchor it to the human's
-metric world.
+metric world. A hand that grasped the object in the last tracked frame (a point within
+``grasp_engage`` of its surface) and still moves with it in the image holds it: its points should
+keep their centroid's place in the object's frame (hands may pivot on it), so sliding beyond ``grasp_tolerance`` costs
+``grasp_penalty`` per centimetre, and the last pose carried along by the hand is one more starting
+hypothesis. Silhouettes pin a held object across the viewing ray; the grasp pins it along the ray,
+where a mask a few pixels too small would otherwise push it away frame after frame.
 
 Shapes: B hypotheses, crops (B, S, S) with S = ``render_size``; V mesh vertices.
 """
@@ -83,6 +88,9 @@ class TrackerConfig(Strict):
     floor_penalty: float = Field(0.05, ge=0, description="Score lost per cm below the floor z = 0.")
     support_penalty: float = Field(0.02, ge=0, description="Score lost per cm of gap to the nearest support (floor or hands); 0 disables the prior.")
     support_tolerance: float = Field(0.03, ge=0, description="Gap to a support [m] that costs nothing.")
+    grasp_penalty: float = Field(0.02, ge=0, description="Score lost per cm that a grasping hand slides over the object between frames; 0 disables the grasp prior.")
+    grasp_tolerance: float = Field(0.02, ge=0, description="Slide of a grasping hand's centroid over the object [m] (in the object's frame) that costs nothing.")
+    grasp_engage: float = Field(0.03, ge=0, description="A hand grasps when one of its points is this close to the object's surface [m] at the accepted pose.")
     seed: int = Field(0, description="Random seed of the hypothesis sampling (tracking is deterministic).")
 
 
@@ -224,6 +232,11 @@ class ObjectTracker:
 
         self.surface = np.asarray(sample_surface(v, np.asarray(mesh.faces), 128, seed=0), np.float64)
         self.hands: np.ndarray | None = None  # (N, 3) world hand points of the current frame
+        self.hand_groups: list[np.ndarray | None] = []  # per hand (n, 3) world points, None = unknown
+        self._grasp: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # hand -> (anchor: object-frame centroid (3,), image centroid (2,))
+        self._local: dict[int, np.ndarray] = {}  # hand -> its centroid in the object frame at the last tracked pose
+        self._mask_centre: np.ndarray | None = None  # (2,) the last tracked frame's mask centroid [px]
+        self._held: list[tuple[int, np.ndarray, np.ndarray]] = []  # this frame's grasps: (hand, world centroid, anchor)
         self.radius = float(np.linalg.norm(hi - lo) / 2)
         self.rng = np.random.default_rng(self.config.seed)
         self.machine = ModeMachine(self.config)
@@ -233,13 +246,15 @@ class ObjectTracker:
     def set_hands(self, hands: np.ndarray | None) -> None:
         """Hand points of the current frame for the support prior: (N, 3) world [m], or (2, 21, 3)
         MediaPipe hands (the ``SUPPORT_HAND_POINTS`` are kept); None = no prior. NaN rows dropped."""
+        groups: list[np.ndarray | None] = []
         if hands is not None:
             hands = np.asarray(hands, np.float64)
             if hands.shape[-2:] == (21, 3):
                 hands = hands[..., SUPPORT_HAND_POINTS, :]
+            groups = [g if np.isfinite(g).all() else None for g in hands.reshape(-1, *hands.shape[-2:])]
             hands = hands.reshape(-1, 3)
             hands = hands[np.isfinite(hands).all(1)]
-        self.hands = hands
+        self.hands, self.hand_groups = hands, groups
 
     # --- observation of one frame ---
 
@@ -319,7 +334,73 @@ class ObjectTracker:
             gap_hand = np.sqrt(((local[:, :, None] - self.surface[None, None]) ** 2).sum(-1).min(axis=(1, 2)))
             gap = np.minimum(np.abs(low), gap_hand)
             cost = cost + c.support_penalty * 100.0 * np.maximum(0.0, gap - c.support_tolerance)
+        if self._held and c.grasp_penalty > 0:
+            R = rot.to_matrix(poses[:, 3:])
+            for _, centre, anchor in self._held:
+                slide = np.linalg.norm(np.einsum("bji,bj->bi", R, centre[None] - poses[:, :3]) - anchor, axis=1)
+                cost = cost + c.grasp_penalty * 100.0 * np.maximum(0.0, slide - c.grasp_tolerance)
         return cost
+
+    # --- the grasp prior ---
+
+    def _hand_centre_px(self, centre: np.ndarray, K, E) -> np.ndarray:
+        return _project(centre[None], K, E)[0][0]
+
+    def _start_grasps(self, mask, K, E, prev: np.ndarray) -> list[np.ndarray]:
+        """Set this frame's grasps (``_held``): the hands that grasped at the last tracked pose and
+        still move with the object in the image (their centroid's image motion within a tenth of
+        the mask's size, at least 3 px, of the mask centroid's). -> the poses (7,) of ``prev``
+        carried along by each of them (translation only)."""
+        self._held = []
+        if not self._grasp or self._mask_centre is None or not self.config.grasp_penalty:
+            return []
+        ys, xs = np.nonzero(mask)
+        centre = np.array([xs.mean(), ys.mean()])
+        tol = max(3.0, 0.1 * max(np.ptp(xs), np.ptp(ys)))
+        moved = centre - self._mask_centre
+        carried = []
+        Rp = rot.to_matrix(prev[3:])
+        for i, (anchor, px_before) in self._grasp.items():
+            g = self.hand_groups[i] if i < len(self.hand_groups) else None
+            if g is None or np.linalg.norm(self._hand_centre_px(g.mean(0), K, E) - px_before - moved) > tol:
+                continue
+            self._held.append((i, g.mean(0), anchor))
+            p = prev.copy()
+            p[:3] = g.mean(0) - Rp @ anchor
+            carried.append(p)
+        return carried
+
+    def _end_grasps(self, mask, K, E, pose: np.ndarray | None) -> None:
+        """After a frame: which hands grasp the object at its accepted ``pose`` (None: the frame
+        was not tracked, so nothing carries over). A hand held this frame keeps its anchor (its
+        centroid in the object's frame when the grasp began: re-anchoring every frame would let
+        the object slide by up to the tolerance per frame). A new grasp begins where a hand is
+        within ``grasp_engage`` of the surface and its centroid kept its place in the object's
+        frame since the last frame (within half the tolerance): a hand still closing in is not
+        yet holding."""
+        held = {i for i, _, _ in self._held}
+        self._held = []
+        grasp, self._grasp = self._grasp, {}
+        last, self._local = self._local, {}
+        if pose is None or not mask.any():
+            self._mask_centre = None
+            return
+        ys, xs = np.nonzero(mask)
+        self._mask_centre = np.array([xs.mean(), ys.mean()])
+        R = rot.to_matrix(pose[3:])
+        c = self.config
+        for i, g in enumerate(self.hand_groups):
+            if g is None:
+                continue
+            centre = (g.mean(0) - pose[:3]) @ R  # R^T (p - t): the centroid in the object frame
+            self._local[i] = centre
+            px = self._hand_centre_px(g.mean(0), K, E)
+            if i in held and i in grasp:
+                self._grasp[i] = (grasp[i][0], px)
+            elif i in last and np.linalg.norm(centre - last[i]) <= c.grasp_tolerance / 2:
+                local = (g - pose[:3]) @ R
+                if np.sqrt(((local[:, None] - self.surface[None]) ** 2).sum(-1)).min() <= c.grasp_engage:
+                    self._grasp[i] = (centre, px)
 
     def _refine(self, pose, K, E, obs, rounds: int, extra=(), anchor: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
         """Local search from ``pose`` (and ``extra`` candidate poses); -> (best pose, h, iou).
@@ -479,6 +560,7 @@ class ObjectTracker:
                 res = FrameResult(np.array([0, 0, 0, 0, 0, 0, 1.0]), 0.0, DEGRADED, True, 0.0, 0)
                 self.frames.append(res)
                 return res
+            self._held = []
             pose, h, iou = self.register(mask, K, E, occluder, depth, depth_hint)
             self.machine.reregistrations += 1
             self.machine.cooldown_left = c.cooldown_frames
@@ -489,17 +571,19 @@ class ObjectTracker:
                 mode, h, frozen = self.machine.step(0.0, lambda: 0.0, lambda: 0.0, observed=False)
                 res = FrameResult(prev.copy(), 0.0, mode, True, 0.0, 0)
                 self.frames.append(res)
+                self._end_grasps(mask, K, E, None)
                 return res
-            extra = []
+            carried = self._start_grasps(mask, K, E, prev)  # the last pose moved by each grasping hand
+            pred = None
             good = [f for f in self.frames[-2:] if not f.frozen]
             if len(good) == 2 and len(self.frames) >= 2 and not self.frames[-1].frozen and not self.frames[-2].frozen:
                 a, b = good[0].pose, good[1].pose  # constant-velocity prediction
                 pred = b.copy()
                 pred[:3] = 2 * b[:3] - a[:3]
                 pred[3:] = rot.normalize(rot.multiply(rot.multiply(b[3:], rot.conjugate(a[3:])), b[3:]))
-                extra.append(pred)
+            extra = ([] if pred is None else [pred]) + carried
             obs = self._crop(mask, K, E, np.vstack([prev[None], *[e[None] for e in extra]]), occluder, depth)
-            anchor = extra[0] if extra else prev
+            anchor = prev if pred is None else pred
             pose, h, iou = self._refine(prev, K, E, obs, c.rounds, extra, anchor=anchor)
             reacquired = False
             if self.frames and self.frames[-1].frozen and self.machine.cooldown_left == 0:
@@ -532,6 +616,7 @@ class ObjectTracker:
                 pose = prev.copy()
         res = FrameResult(np.asarray(pose, np.float64), float(h), mode, bool(frozen), float(iou), self._rendered - before)
         self.frames.append(res)
+        self._end_grasps(mask, K, E, None if frozen else res.pose)
         return res
 
     def finish(self) -> TrackResult:

@@ -251,7 +251,8 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
             occluder.render(t)
             hands_px = _hand_pixels(body.hand_pos[t], K[t], E[t])
             hint = masks[t - 1] if t and masks[t - 1].any() else (prompt_region if prompt and prompt["frame"] == t else None)
-            masks[t] = seg.update(rgb, _mask_occluder(occluder.full(t) > 0, hint), hands_px).mask
+            never = _mask_occluder(occluder.full(t), hint, _hand_depths(body.hand_pos[t], E[t]), config.occluder_front_m)
+            masks[t] = seg.update(rgb, never, hands_px).mask
             if seg.start < 0:
                 waiting[t] = rgb
                 if len(waiting) > config.max_buffered_frames:  # bounded memory: the oldest stay empty
@@ -350,19 +351,31 @@ def _prompt_region(prompt: dict, width: int, height: int) -> np.ndarray:
     return out
 
 
-def _mask_occluder(body: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
-    """The segmenter's "never object" pixels: the fitted body's silhouette, except around where
-    the object was seen in the previous frame, or the prompt's region on its frame (grown by 15%
-    of its size): a held object is in front of the body there, and the silhouette alone would
-    erase it."""
+def _mask_occluder(body_depth: np.ndarray, previous: np.ndarray | None, hand_depth: np.ndarray | None = None,
+                   front_m: float = 0.05) -> np.ndarray:
+    """The segmenter's "never object" pixels (H, W) bool: the fitted body's silhouette (its depth
+    ``body_depth`` (H, W) [m] > 0), except around where the object was seen in the previous frame,
+    or the prompt's region on its frame (grown by 15% of its size): a held object is in front of
+    the body there, and the silhouette alone would erase it. With the hands' camera depths
+    ``hand_depth`` (2,) [m], only body pixels behind the farther hand by more than ``front_m`` are
+    released there: an arm across the object's front is in front of it, the torso behind."""
     import cv2
 
+    body = body_depth > 0
     if previous is None or not previous.any():
         return body
     ys, xs = np.nonzero(previous)
     r = max(2, int(0.15 * max(ys.max() - ys.min(), xs.max() - xs.min())))
     grown = cv2.dilate(previous.view(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
+    if hand_depth is not None and np.isfinite(hand_depth).any():
+        grown &= body_depth > np.nanmin(hand_depth) + front_m
     return body & ~grown
+
+
+def _hand_depths(hand_pos: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """(2,) camera depth [m] of the two hands' centres (NaN for an unknown hand)."""
+    c = np.asarray(hand_pos, np.float64).mean(axis=1)
+    return c @ E[2, :3] + E[2, 3]
 
 
 def _segment_backwards(frames: dict, masks: np.ndarray, start: int, occluder: "BodyOccluder", body, K, E,
@@ -378,7 +391,8 @@ def _segment_backwards(frames: dict, masks: np.ndarray, start: int, occluder: "B
         if t not in frames:
             break
         nxt = masks[t + 1] if t + 1 < len(masks) else None
-        r = back.update(frames[t], _mask_occluder(occluder.full(t) > 0, nxt), _hand_pixels(body.hand_pos[t], K[t], E[t]))
+        never = _mask_occluder(occluder.full(t), nxt, _hand_depths(body.hand_pos[t], E[t]), config.occluder_front_m)
+        r = back.update(frames[t], never, _hand_pixels(body.hand_pos[t], K[t], E[t]))
         if t != start:
             masks[t] = r.mask
 
