@@ -34,12 +34,13 @@ support prior: an object rests on the floor or in the hands, so the gap between 
 its nearest support (its lowest point above z = 0, or the nearest hand point off its surface)
 beyond ``support_tolerance`` costs ``support_penalty`` per centimetre. A silhouette alone barely
 constrains the object's distance along the viewing ray; the supports anchor it to the human's
-metric world. A hand that grasped the object in the last tracked frame (a point within
-``grasp_engage`` of its surface) and still moves with it in the image holds it: its points should
-keep their centroid's place in the object's frame (hands may pivot on it), so sliding beyond ``grasp_tolerance`` costs
-``grasp_penalty`` per centimetre, and the last pose carried along by the hand is one more starting
-hypothesis. Silhouettes pin a held object across the viewing ray; the grasp pins it along the ray,
-where a mask a few pixels too small would otherwise push it away frame after frame.
+metric world. A hand *grasps* when its centroid kept its place in the object's frame since the
+last frame, with a point within ``grasp_engage`` of the surface. While it still moves with the
+object in the image, it *holds* it: its centroid should keep the place it had when the grasp
+began (hands may pivot on it), so sliding beyond ``grasp_tolerance`` costs ``grasp_penalty`` per
+centimetre, and the last pose carried along by the hand is one more starting hypothesis.
+Silhouettes pin a held object across the viewing ray; the grasp pins it along the ray, where a
+mask a few pixels too small would otherwise push it away frame after frame.
 
 Shapes: B hypotheses, crops (B, S, S) with S = ``render_size``; V mesh vertices.
 """

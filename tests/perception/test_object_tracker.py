@@ -182,3 +182,27 @@ def test_register_rejects_an_empty_mask(scene):
     mesh, E, _, _ = scene
     with pytest.raises(ValueError, match="cannot register"):
         ObjectTracker(mesh).register(np.zeros((H, W), bool), K, E)
+
+
+def test_grasp_prior_holds_a_carried_box_along_the_viewing_ray(scene):
+    """From frame 5 on, masks one pixel too small (a cautious segmenter) say "farther away"; the
+    support prior lets the box slide along a hand on its side. A hand that holds it (points on its
+    +x face, moving with it) pins it where the exact first frames found it."""
+    import cv2
+
+    mesh, E, gt, masks = scene
+    T = 30
+    eroded = masks[:T].copy()
+    eroded[5:] = [cv2.erode(m.view(np.uint8), np.ones((3, 3), np.uint8)) > 0 for m in masks[5:T]]
+    rng = np.random.default_rng(0)
+    palm = np.array([0.205, 0.0, 0.0]) + rng.normal(0, 0.02, (21, 3)) * [0.1, 1.0, 1.0]  # on the +x face
+    hands = np.full((T, 2, 21, 3), np.nan)
+    hands[:, 0] = rot.rotate(gt[:T, None, 3:], palm[None]) + gt[:T, None, :3]
+    run = {}
+    for name, penalty in (("grasp", 0.02), ("none", 0.0)):
+        res = track(mesh, eroded, np.tile(K, (T, 1)), np.tile(E, (T, 1, 1)), hands=hands,
+                    config=TrackerConfig(seed=1, grasp_penalty=penalty))
+        run[name] = np.linalg.norm(res.poses[:, :3] - gt[:T, :3], axis=1)
+    assert np.median(run["grasp"][:5]) < 0.03, run["grasp"]
+    assert np.median(run["grasp"][10:]) < 0.04, run["grasp"]
+    assert np.median(run["grasp"][10:]) < 0.7 * np.median(run["none"][10:]), (run["grasp"], run["none"])

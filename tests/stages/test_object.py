@@ -130,3 +130,23 @@ def test_no_object_fails_clearly(clip, anny, tmp_path):
     sc["precomputed"] = {"masks": str(empty)}
     with pytest.raises(NoObjectError, match="object was found in 0 of"):
         reconstruct_object(r.video, human, anny, sc, ObjectConfig())
+
+
+def test_mask_occluder_keeps_an_arm_in_front_of_a_held_object():
+    """Near the object seen last frame, the body is released from the "never object" pixels only
+    behind the nearer hand: the torso behind a held box may be covered by it, an arm across its
+    front may not; away from it the whole body stays excluded."""
+    from hahoi_batch.stages.object import _mask_occluder
+
+    depth = np.zeros((60, 80), np.float32)
+    depth[:, 30:50] = 3.0  # torso
+    depth[25:30, 20:60] = 2.6  # an arm across the front, at the hands' depth
+    seen = np.zeros((60, 80), bool)
+    seen[15:40, 25:55] = True  # the object last frame
+    never = _mask_occluder(depth, seen, np.array([2.6, 2.9]), front_m=0.05)
+    assert never[27, 40] and never[27, 22]  # the arm, inside and at the edge of the region
+    assert not never[20, 40] and not never[35, 40]  # the torso behind the object
+    assert never[55, 40] and never[2, 40]  # the torso far from the object
+    assert not never[20, 10]  # no body: never excluded
+    legacy = _mask_occluder(depth, seen)  # without hand depths: the whole region is released
+    assert not legacy[27, 40] and legacy[55, 40]
