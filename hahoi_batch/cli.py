@@ -262,13 +262,15 @@ def _cmd_human(args) -> int:
             raise UsageError(str(e)) from e
     intrinsics = args.intrinsics or sidecar_intrinsics(doc)
     keypoints = args.keypoints or doc.get("precomputed", {}).get("keypoints")
+    hands = args.hands or doc.get("precomputed", {}).get("mano")
     config = HumanConfig()
     if args.no_hands:
         config = config.model_copy(update={"keypoints": config.keypoints.model_copy(update={"hands": False})})
     out = Path(args.out) if args.out else Path(video.stem + ".human.npz")
     log = (lambda line: print(line, file=sys.stderr)) if args.verbose else None
     try:
-        result = reconstruct_human(video, load_body("anny"), config, intrinsics=intrinsics, keypoints_file=keypoints, log=log)
+        result = reconstruct_human(video, load_body("anny"), config, intrinsics=intrinsics, keypoints_file=keypoints,
+                                   hands_file=hands, log=log)
     except ModelsMissing as e:
         raise UsageError(str(e)) from e
     npz.save(out, result)
@@ -303,7 +305,8 @@ def _cmd_object(args) -> int:
             human = npz.load(args.human, HumanResult)
         else:
             human = reconstruct_human(video, body, HumanConfig(), intrinsics=sidecar_intrinsics(doc),
-                                      keypoints_file=doc.get("precomputed", {}).get("keypoints"))
+                                      keypoints_file=doc.get("precomputed", {}).get("keypoints"),
+                                      hands_file=doc.get("precomputed", {}).get("mano"))
         if args.prompt_box:
             doc["prompt"] = {"frame": args.prompt_frame, "box": args.prompt_box}
         log = (lambda line: print(line, file=sys.stderr)) if args.verbose else None
@@ -383,6 +386,7 @@ def build_parser() -> argparse.ArgumentParser:
     hu.add_argument("--sidecar", help="sidecar JSON (default: VIDEO.json, when present) for the intrinsics")
     hu.add_argument("--intrinsics", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"), help="pinhole intrinsics [px] of the upright frame (default: sidecar, else a 55-degree field of view)")
     hu.add_argument("--keypoints", help="precomputed COCO-WholeBody keypoints JSON (default: the sidecar's precomputed.keypoints; else the embedded MediaPipe models)")
+    hu.add_argument("--hands", help="precomputed HaMeR-style hands JSON (default: the sidecar's precomputed.mano), in place of the keypoint source's hands where given")
     hu.add_argument("--no-hands", action="store_true", help="skip the hand models (faster; fingers stay at rest)")
     hu.add_argument("--verbose", action="store_true", help="print the fit's stage losses to stderr")
     hu.set_defaults(func=_cmd_human)

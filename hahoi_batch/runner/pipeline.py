@@ -213,8 +213,9 @@ def step_human(record: dict, job: Job) -> dict:
         ingested = store.get("ingest", ingest_key, Ingested)
         body = body_model(job.body_model.name, job.body_model.model_dir)
         try:
+            pre = ingested.sidecar.get("precomputed", {})
             return reconstruct_human(ingested.local_path, body, cfg, intrinsics=sidecar_intrinsics(ingested.sidecar),
-                                     keypoints_file=ingested.sidecar.get("precomputed", {}).get("keypoints"))
+                                     keypoints_file=pre.get("keypoints"), hands_file=pre.get("mano"))
         except ModelsMissing as e:
             raise SetupError(str(e)) from e
 

@@ -146,13 +146,15 @@ def fit_world(kp, intrinsics: np.ndarray, fps: float, body_model, config: HumanC
 
 
 def reconstruct_human(video_path, body_model, config: HumanConfig | None = None, *,
-                      intrinsics: np.ndarray | None = None, keypoints_file=None, detector=None,
+                      intrinsics: np.ndarray | None = None, keypoints_file=None, detector=None, hands_file=None,
                       log=None) -> HumanResult:
     """Run the human stage on one video file.
 
     intrinsics: (4,) fx, fy, cx, cy [px] of the upright original frame (sidecar), else the prior.
     keypoints_file: precomputed COCO-WholeBody keypoints (``perception.precomputed``) used
     instead of the embedded detector (2D only: the fit skips its 3D terms).
+    hands_file: precomputed HaMeR-style hands (``perception.precomputed_hands``) in place of the
+    keypoint source's hands, for the frames and sides they give.
     Raises ``video.InputError`` for unreadable videos or keypoint files, ``NoPersonError`` when
     (almost) no frame has a person, ``ModelsMissing`` when the keypoint models are not pulled.
     """
@@ -185,6 +187,10 @@ def reconstruct_human(video_path, body_model, config: HumanConfig | None = None,
         if not frames:
             raise InputError(f"{video_path}: no frames decoded")
         kp = SequenceKeypoints.stack(frames, info.times[: len(frames)], keep_masks=False)
+    if hands_file is not None:
+        from hahoi_batch.perception.precomputed_hands import apply_hands, load_hamer_hands
+
+        kp = apply_hands(kp, load_hamer_hands(hands_file, len(kp), info.width, info.height))
     t_kp = time.perf_counter() - t0
     if kp.present_fraction < max(config.min_present_fraction, 1e-9):
         raise NoPersonError(f"{video_path}: a person was found in {int(kp.present.sum())} of {len(kp)} frames "
