@@ -66,8 +66,9 @@ def _init_ray(job: Job):
     common = dict(log_to_driver=False, logging_level="ERROR", configure_logging=True)
     if job.ray.address:
         ray.init(address=job.ray.address, **common)
-    else:
+    else:  # embedded: a new local instance, never a stray `ray start` cluster found on this host
         ray.init(
+            address="local",
             num_cpus=job.ray.num_cpus,
             object_store_memory=job.ray.object_store_mb * 1024 * 1024,
             include_dashboard=False,

@@ -352,13 +352,14 @@ def _prompt_region(prompt: dict, width: int, height: int) -> np.ndarray:
 
 
 def _mask_occluder(body_depth: np.ndarray, previous: np.ndarray | None, hand_depth: np.ndarray | None = None,
-                   front_m: float = 0.05) -> np.ndarray:
+                   front_m: float | None = None) -> np.ndarray:
     """The segmenter's "never object" pixels (H, W) bool: the fitted body's silhouette (its depth
     ``body_depth`` (H, W) [m] > 0), except around where the object was seen in the previous frame,
     or the prompt's region on its frame (grown by 15% of its size): a held object is in front of
     the body there, and the silhouette alone would erase it. With the hands' camera depths
-    ``hand_depth`` (2,) [m], only body pixels behind the farther hand by more than ``front_m`` are
-    released there: an arm across the object's front is in front of it, the torso behind."""
+    ``hand_depth`` (2,) [m] and ``front_m`` [m], only body pixels behind the nearer hand by more
+    than ``front_m`` are released there: an arm across the object's front is in front of it, the
+    torso behind."""
     import cv2
 
     body = body_depth > 0
@@ -367,7 +368,7 @@ def _mask_occluder(body_depth: np.ndarray, previous: np.ndarray | None, hand_dep
     ys, xs = np.nonzero(previous)
     r = max(2, int(0.15 * max(ys.max() - ys.min(), xs.max() - xs.min())))
     grown = cv2.dilate(previous.view(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
-    if hand_depth is not None and np.isfinite(hand_depth).any():
+    if front_m is not None and hand_depth is not None and np.isfinite(hand_depth).any():
         grown &= body_depth > np.nanmin(hand_depth) + front_m
     return body & ~grown
 

@@ -35,8 +35,9 @@ class ObjectConfig(StageConfig):
         "estimate: always; off: never (s = 1).")
     primitive: PrimitiveConfig = PrimitiveConfig()
     occluder_max_side: int = Field(320, ge=32, description="The fitted body's depth (the occluder) is rendered at most this large [px], then upsampled.")
-    occluder_front_m: float = Field(0.05, ge=0.0, description="Near a held object, body pixels are released from the masks' \"never object\" set unless "
-        "they are nearer the camera than the farther hand plus this [m] (an arm across the object's front stays out of its mask, the torso behind it does not).")
+    occluder_front_m: float | None = Field(None, ge=0.0, description="Near a held object, body pixels are released from the masks' \"never object\" set "
+        "only when they lie behind the nearer hand by more than this [m] (an arm across the object's front stays out of its mask); None: all of them are "
+        "released (the default: a fitted torso close behind the hands, as in a goblet squat, would cut the object's mask).")
     max_buffered_frames: int = Field(600, ge=0, description="Frames kept in memory while the object is not found yet, to segment them backwards once it is.")
     device: str | None = Field(None, description="Warp device of the renderer (None: Warp's default, CUDA when present).")
     min_visible_fraction: float = Field(0.1, ge=0, le=1, description="Fail the sequence when the object's mask is empty in more than 1 - this share of frames.")
