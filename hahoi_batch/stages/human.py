@@ -167,6 +167,11 @@ def reconstruct_human(video_path, body_model, config: HumanConfig | None = None,
     info = probe(video_path)
     K = np.asarray(intrinsics, np.float64) if intrinsics is not None else intrinsics_prior(info.width, info.height, config.hfov_deg)
     motion = CameraMotion(K, config.camera_motion) if config.camera_motion.enabled else None
+    hands = None
+    if hands_file is not None:  # read first: a bad file fails before minutes of detection
+        from hahoi_batch.perception.precomputed_hands import apply_hands, load_hamer_hands
+
+        hands = load_hamer_hands(hands_file, info.frame_count, info.width, info.height)
     t0 = time.perf_counter()
     if keypoints_file is not None:
         kp = load_coco_wholebody(keypoints_file, info.frame_count, info.width, info.height, info.times)
@@ -187,10 +192,8 @@ def reconstruct_human(video_path, body_model, config: HumanConfig | None = None,
         if not frames:
             raise InputError(f"{video_path}: no frames decoded")
         kp = SequenceKeypoints.stack(frames, info.times[: len(frames)], keep_masks=False)
-    if hands_file is not None:
-        from hahoi_batch.perception.precomputed_hands import apply_hands, load_hamer_hands
-
-        kp = apply_hands(kp, load_hamer_hands(hands_file, len(kp), info.width, info.height))
+    if hands is not None:
+        kp = apply_hands(kp, hands)
     t_kp = time.perf_counter() - t0
     if kp.present_fraction < max(config.min_present_fraction, 1e-9):
         raise NoPersonError(f"{video_path}: a person was found in {int(kp.present.sum())} of {len(kp)} frames "

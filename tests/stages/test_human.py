@@ -66,6 +66,10 @@ def test_cli_human(anny, cache, tmp_path, capsys, monkeypatch):
     bad.write_bytes(b"not a video")
     assert main(["human", str(bad), "--out", str(tmp_path / "x.npz")]) == 1
     assert "bad.mp4" in capsys.readouterr().err
+    hands = tmp_path / "hands.json"  # a bad hand file fails at once, before any detection
+    hands.write_text(json.dumps({"format": "hamer-hands", "frames": [{"frame_index": 10**6, "hands": []}]}))
+    assert main(["human", str(video), "--hands", str(hands), "--out", str(tmp_path / "y.npz")]) == 1
+    assert "hands.json" in capsys.readouterr().err and not (tmp_path / "y.npz").exists()
 
 
 def _write(path, frames, fps=30, rotate_90=False, lossless=False):
