@@ -193,10 +193,14 @@ class BodyOccluder:
         return cv2.resize(self.small[t].astype(np.float32), (self.camera.width, self.camera.height), interpolation=cv2.INTER_NEAREST)
 
 
+def _hand_centres(hand_pos: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """(2, 3) camera coordinates [m] of the two hands' centres (mean of the 21 keypoints)."""
+    return np.asarray(hand_pos, np.float64).mean(axis=1) @ E[:, :3].T + E[:, 3]
+
+
 def _hand_pixels(hand_pos: np.ndarray, K: np.ndarray, E: np.ndarray) -> np.ndarray:
-    """(2, 2) pixel positions of the two hands' centres (mean of the 21 keypoints) [px]."""
-    c = np.asarray(hand_pos, np.float64).mean(axis=1)  # (2, 3)
-    pc = c @ E[:, :3].T + E[:, 3]
+    """(2, 2) pixel positions of the two hands' centres [px]."""
+    pc = _hand_centres(hand_pos, E)
     z = np.maximum(pc[:, 2], 1e-6)
     return np.stack([K[0] * pc[:, 0] / z + K[2], K[1] * pc[:, 1] / z + K[3]], -1)
 
@@ -251,7 +255,7 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
             occluder.render(t)
             hands_px = _hand_pixels(body.hand_pos[t], K[t], E[t])
             hint = masks[t - 1] if t and masks[t - 1].any() else (prompt_region if prompt and prompt["frame"] == t else None)
-            never = _mask_occluder(occluder.full(t), hint, _hand_depths(body.hand_pos[t], E[t]), config.occluder_front_m)
+            never = _never_object(occluder, t, hint, body.hand_pos[t], E[t], config.occluder_front_m)
             masks[t] = seg.update(rgb, never, hands_px).mask
             if seg.start < 0:
                 waiting[t] = rgb
@@ -373,10 +377,11 @@ def _mask_occluder(body_depth: np.ndarray, previous: np.ndarray | None, hand_dep
     return body & ~grown
 
 
-def _hand_depths(hand_pos: np.ndarray, E: np.ndarray) -> np.ndarray:
-    """(2,) camera depth [m] of the two hands' centres (NaN for an unknown hand)."""
-    c = np.asarray(hand_pos, np.float64).mean(axis=1)
-    return c @ E[2, :3] + E[2, 3]
+def _never_object(occluder: "BodyOccluder", t: int, previous, hand_pos, E, front_m: float | None) -> np.ndarray:
+    """The segmenter's "never object" pixels of frame t (``_mask_occluder``); the hands' depths
+    are only worked out when ``front_m`` asks for them."""
+    depths = None if front_m is None else _hand_centres(hand_pos, E)[:, 2]
+    return _mask_occluder(occluder.full(t), previous, depths, front_m)
 
 
 def _segment_backwards(frames: dict, masks: np.ndarray, start: int, occluder: "BodyOccluder", body, K, E,
@@ -392,7 +397,7 @@ def _segment_backwards(frames: dict, masks: np.ndarray, start: int, occluder: "B
         if t not in frames:
             break
         nxt = masks[t + 1] if t + 1 < len(masks) else None
-        never = _mask_occluder(occluder.full(t), nxt, _hand_depths(body.hand_pos[t], E[t]), config.occluder_front_m)
+        never = _never_object(occluder, t, nxt, body.hand_pos[t], E[t], config.occluder_front_m)
         r = back.update(frames[t], never, _hand_pixels(body.hand_pos[t], K[t], E[t]))
         if t != start:
             masks[t] = r.mask
