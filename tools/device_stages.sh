@@ -37,11 +37,14 @@
 #   call 3: carry [".relay3", ".relay4", ".relay5"]
 #           command: FIT_TIMEOUT=200 TRACK_TIMEOUT=180 CPU_FIT_TIMEOUT=120 bash tools/device_stages.sh
 #   (optional) call 4: carry [".relay3"]  command: BENCH_TIMEOUT=480 TRAIN_SECONDS=100 TRAIN_SEQUENCES=2 bash tools/device_physics.sh
+# Tracker only, the new tree against an older one side by side (.relay9/old/hahoi_batch: git archive <commit> hahoi_batch
+# | tar x -C .relay9/old), after calls 1 and 2: carry [".relay3", ".relay4", ".relay5", ".relay9"]
+#   command: OLD_TREE=.relay9/old TRACK_TIMEOUT=120 bash tools/device_stages.sh track-only
 # Fit only, in one call (when device time is short): Anny falls back to torch LBS skinning without warp, and the
 # fit needs neither trimesh nor warp, so .relay8 (pydantic, pydantic-core, annotated-types, typing-inspection
 # wheels, copied from .relay1-3) replaces .relay1-3:
 #   carry [".relay4", ".relay5", ".relay8"]  command: FIT_TIMEOUT=200 bash tools/device_stages.sh fit-only
-# Results: the JSON lines of the output (the last line of each bench) and $OUT/human_fit.log, $OUT/object_track.log
+# Results: the JSON lines of the output (the last line of each bench) and $OUT/human_fit.log, $OUT/object_track_{new,old}_{1,2}.log
 # ("partial ..." lines as each part finishes), $OUT/human_fit_cpu.log with CPU_FIT_TIMEOUT > 0.
 # Knobs: FIT_TIMEOUT (s, default 240), TRACK_TIMEOUT (s, default 200), CPU_FIT_TIMEOUT (s, 0 = skip the fit on
 # the machine's CPU cores), FIT_FRAMES (default 1500), FIT_REPEATS (default 2), FIT_DEVICE / TRACK_DEVICE (default
@@ -91,15 +94,24 @@ fi
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 
 # 3. issue #6: the fit of 1,500 frames on CUDA (an untimed 100-frame fit first)
-timeout "${FIT_TIMEOUT:-240}" python3 tools/bench.py human-fit --inputs .relay5/human_fit.npz --device "${FIT_DEVICE:-cuda}" \
-    --frames "${FIT_FRAMES:-1500}" --warmup-frames 100 --repeats "${FIT_REPEATS:-2}" 2>&1 | tee "$OUT/human_fit.log"
-echo "human-fit exit ${PIPESTATUS[0]}"
+if [ "$1" != track-only ]; then
+  timeout "${FIT_TIMEOUT:-240}" python3 tools/bench.py human-fit --inputs .relay5/human_fit.npz --device "${FIT_DEVICE:-cuda}" \
+      --frames "${FIT_FRAMES:-1500}" --warmup-frames 100 --repeats "${FIT_REPEATS:-2}" 2>&1 | tee "$OUT/human_fit.log"
+  echo "human-fit exit ${PIPESTATUS[0]}"
+fi
 [ "$1" = fit-only ] && exit 0
 
-# 4. issue #7: tracker frames/s at 640x480 on cuda:0 (10 untimed frames first: Warp kernel compilation)
-timeout "${TRACK_TIMEOUT:-200}" python3 tools/bench.py object-track --inputs .relay5/object --device "${TRACK_DEVICE:-cuda:0}" --warmup 10 2>&1 \
-    | grep -v -e '^Module ' | tee "$OUT/object_track.log"
-echo "object-track exit ${PIPESTATUS[0]}"
+# 4. issue #7: tracker frames/s at 640x480 on cuda:0 (10 untimed frames first: Warp kernel compilation);
+#    with OLD_TREE (a folder holding an older hahoi_batch/), that tree's tracker too, alternating, for a ratio
+for run in 1 2; do
+  for tree in "" ${OLD_TREE:-}; do
+    [ -n "$tree" ] && label=old || label=new
+    PYTHONPATH=${tree:+$PWD/$tree:}$PYTHONPATH timeout "${TRACK_TIMEOUT:-200}" python3 tools/bench.py object-track --inputs .relay5/object \
+        --device "${TRACK_DEVICE:-cuda:0}" --warmup 10 2>&1 | grep -v -e '^Module ' | tee "$OUT/object_track_${label}_$run.log" | tail -1
+    echo "object-track $label run $run exit ${PIPESTATUS[0]}"
+  done
+  [ -z "${OLD_TREE:-}" ] && break
+done
 
 # 5. (optional) the same fit on this machine's CPU cores, for comparison
 if [ "${CPU_FIT_TIMEOUT:-0}" -gt 0 ]; then

@@ -754,17 +754,87 @@ def render_silhouettes(
 
     Returns ``silhouette`` (B, H, W) bool (visible pixels of that mesh, after occlusion),
     ``depth`` (B, H, W) float32 [m] along camera z of the nearest surface (0 = empty) and
-    ``instance`` (B, H, W) int32.
+    ``instance`` (B, H, W) int32. With ``to_numpy=False``: ``depth`` and ``instance`` as Warp
+    device arrays (no silhouette; :func:`silhouette_overlap` compares them on the device).
     """
     sc = _as_scene(scene, device)
     out = render_batch(
         sc, intrinsics, world_to_camera, width, height, poses={mesh_index: poses}, shade=False,
         far=far, to_numpy=to_numpy,
     )
-    target = int(sc.meshes[mesh_index].instance_id)
-    inst = out["instance"]
-    out["silhouette"] = (inst == target) if to_numpy else wp.to_torch(inst) == target
+    if to_numpy:
+        out["silhouette"] = out["instance"] == int(sc.meshes[mesh_index].instance_id)
     return out
+
+
+@wp.kernel
+def _overlap_kernel(
+    instance: wp.array3d(dtype=wp.int32),
+    depth: wp.array3d(dtype=wp.float32),
+    target: int,
+    observed: wp.array2d(dtype=wp.uint8),
+    inside: wp.array2d(dtype=wp.uint8),
+    occluder: wp.array2d(dtype=wp.float32),
+    counts: wp.array2d(dtype=wp.int32),
+):
+    """One thread per (view, row): intersection and union pixel counts of the row."""
+    b, y = wp.tid()
+    inter = int(0)
+    union = int(0)
+    for x in range(instance.shape[2]):
+        if inside[y, x] != 0:
+            seen = instance[b, y, x] == target and depth[b, y, x] < occluder[y, x]
+            obs = observed[y, x] != 0
+            if seen and obs:
+                inter += 1
+            if seen or obs:
+                union += 1
+    wp.atomic_add(counts, b, 0, inter)
+    wp.atomic_add(counts, b, 1, union)
+
+
+def silhouette_overlap(rendered: Mapping, target: int, observed, inside, occluder_depth) -> np.ndarray:
+    """Intersection and union [px] of B rendered silhouettes with one observed mask, on the device.
+
+    rendered: :func:`render_batch` output with ``to_numpy=False`` (``instance`` and ``depth``
+        (B, H, W) device arrays).
+    target: instance id of the object.
+    observed, inside: (H, W) uint8/bool masks, as Warp arrays on the render device or numpy: the
+        observed object pixels, and the pixels that count (e.g. inside the image).
+    occluder_depth: (H, W) float32 [m]: a rendered pixel counts as seen only where its depth is
+        below this (inf = nothing in front, 0 = always hidden).
+
+    Returns (B, 2) int64 (intersection, union) over the ``inside`` pixels: the silhouette is the
+    target's pixels in front of the occluder. :func:`silhouette_overlap_reference` is the numpy
+    version.
+    """
+    inst, depth = rendered["instance"], rendered["depth"]
+    dev = inst.device
+    B, H, W = inst.shape
+
+    def dev_array(a, dtype):
+        if isinstance(a, wp.array):
+            return a
+        return wp.array(np.ascontiguousarray(a, dtype=dtype), device=dev)
+
+    counts = wp.zeros((B, 2), dtype=wp.int32, device=dev)
+    wp.launch(
+        _overlap_kernel, dim=(B, H),
+        inputs=[inst, depth, int(target), dev_array(observed, np.uint8), dev_array(inside, np.uint8),
+                dev_array(occluder_depth, np.float32)],
+        outputs=[counts], device=dev,
+    )
+    return counts.numpy().astype(np.int64)
+
+
+def silhouette_overlap_reference(instance: np.ndarray, depth: np.ndarray, target: int, observed, inside,
+                                 occluder_depth) -> np.ndarray:
+    """numpy version of :func:`silhouette_overlap`: instance, depth (B, H, W) numpy arrays."""
+    inside = np.asarray(inside, bool)
+    seen = (instance == target) & (depth < np.asarray(occluder_depth, np.float32)) & inside
+    obs = np.asarray(observed, bool) & inside
+    B = len(instance)
+    return np.stack([(seen & obs).reshape(B, -1).sum(1), (seen | obs).reshape(B, -1).sum(1)], 1).astype(np.int64)
 
 
 # --------------------------------------------------------------------------------------------

@@ -203,12 +203,49 @@ def _world_points(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.einsum("bij,pj->bpi", R, points) + poses[:, None, :3]
 
 
+def _nearest_sq(points: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """(N,) squared distance [m^2] from each of points (N, 3) to its nearest of targets (M, 3),
+    as |p|^2 - 2 p.q + |q|^2 from one float32 matrix product (no (N, M, 3) temporary; object-frame
+    points within a few metres, so float32 is good to ~1e-6 m^2)."""
+    p = np.asarray(points, np.float32)
+    q = np.asarray(targets, np.float32)
+    d2 = p @ (-2.0 * q.T)
+    d2 += (q * q).sum(1)[None]
+    return np.maximum(d2.min(1).astype(np.float64) + (p * p).sum(1), 0.0)
+
+
 def _project(points_w: np.ndarray, K: np.ndarray, E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pixels (..., 2) and camera depth (...,) of world points (..., 3)."""
     pc = points_w @ E[:, :3].T + E[:, 3]
     z = pc[..., 2]
     zs = np.where(z > 1e-6, z, 1e-6)
     return np.stack([K[0] * pc[..., 0] / zs + K[2], K[1] * pc[..., 1] / zs + K[3]], -1), z
+
+
+@dataclass
+class _Crop:
+    """One frame's observation resampled to the tracker's square crop (``ObjectTracker._crop``):
+    intrinsics (4,) of the crop, mask (S, S) bool, inside (S, S) bool (pixels in the image),
+    occluder (S, S) float32 depth [m] (inf = nothing in front, 0 = a bool occluder) or None,
+    depth (S, S) [m] or None."""
+
+    intrinsics: np.ndarray
+    mask: np.ndarray
+    inside: np.ndarray
+    occluder: np.ndarray | None
+    depth: np.ndarray | None
+    _device: tuple | None = None
+
+    def on_device(self, device) -> tuple:
+        """(mask, inside, occluder depth) as Warp arrays on ``device``, uploaded once per crop."""
+        if self._device is None:
+            import warp as wp
+
+            S = self.mask.shape
+            occ = np.full(S, np.inf, np.float32) if self.occluder is None else self.occluder
+            self._device = tuple(wp.array(np.ascontiguousarray(a), device=device) for a in
+                                 (self.mask.astype(np.uint8), self.inside.astype(np.uint8), occ.astype(np.float32)))
+        return self._device
 
 
 # --- the tracker ------------------------------------------------------------------------------
@@ -225,6 +262,7 @@ class ObjectTracker:
         self.mesh = mesh
         v = np.asarray(mesh.vertices, np.float32)
         self.scene = Scene([RenderMesh(vertices=v, faces=np.asarray(mesh.faces, np.int32), instance_id=1)], device=device)
+        self.overlap_on_device = self.scene.device.is_cuda  # IoU counts by kernel (GPU) or numpy (CPU: faster there)
         lo, hi = v.min(0), v.max(0)
         self.corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])], np.float64)
         step = max(1, len(v) // 400)
@@ -295,26 +333,32 @@ class ObjectTracker:
         if depth is not None:
             d = cv2.warpAffine(np.asarray(depth, np.float32), A, (S, S), flags=cv2.INTER_NEAREST)
         Kc = np.array([K[0] * k, K[1] * k, (K[2] - x0) * k, (K[3] - y0) * k], np.float32)
-        return Kc, m, inside, occ, d
+        return _Crop(Kc, m, inside, occ, d)
 
     def _score(self, poses, K, E, obs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(health (B,), iou (B,), selection score (B,)) of pose hypotheses (B, 7)."""
-        from hahoi_batch.geometry.render import render_silhouettes
+        from hahoi_batch.geometry.render import render_silhouettes, silhouette_overlap
 
-        Kc, m, inside, occ, d = obs
+        Kc, m, inside, occ, d = obs.intrinsics, obs.mask, obs.inside, obs.occluder, obs.depth
         S = self.config.render_size
-        r = render_silhouettes(self.scene, Kc, E.astype(np.float32), S, S, poses.astype(np.float32))
-        self._rendered += len(poses)
-        sil = r["silhouette"] & inside
-        if occ is not None:  # hidden: rendered behind the occluder (and not seen)
-            sil = sil & ~(r["depth"] >= occ)
-        mv = m & inside
-        inter = (sil & mv).reshape(len(poses), -1).sum(1)
-        union = (sil | mv).reshape(len(poses), -1).sum(1)
-        iou = inter / np.maximum(union, 1)
         c = self.config
+        with_depth = d is not None and c.a_depth > 0
+        # on a GPU without a depth cue only the pixel counts leave the device; on the CPU numpy's
+        # reductions beat Warp's single-threaded CPU kernel
+        on_host = with_depth or not self.overlap_on_device
+        r = render_silhouettes(self.scene, Kc, E.astype(np.float32), S, S, poses.astype(np.float32), to_numpy=on_host)
+        self._rendered += len(poses)
+        if on_host:
+            sil = r["silhouette"] & inside
+            if occ is not None:  # hidden: rendered behind the occluder (and not seen)
+                sil = sil & ~(r["depth"] >= occ)
+            mv = m & inside
+            counts = np.stack([(sil & mv).reshape(len(poses), -1).sum(1), (sil | mv).reshape(len(poses), -1).sum(1)], 1)
+        else:
+            counts = silhouette_overlap(r, 1, *obs.on_device(self.scene.device))
+        iou = counts[:, 0] / np.maximum(counts[:, 1], 1)
         h = iou.copy()
-        if d is not None and c.a_depth > 0:
+        if with_depth:
             hd = np.zeros(len(poses))
             for b in range(len(poses)):
                 both = sil[b] & mv & (d > 0)
@@ -332,7 +376,7 @@ class ObjectTracker:
         if self.hands is not None and len(self.hands) and c.support_penalty > 0:
             R = rot.to_matrix(poses[:, 3:])  # hand points into each hypothesis's object frame
             local = np.einsum("bji,bnj->bni", R, self.hands[None] - poses[:, None, :3])
-            gap_hand = np.sqrt(((local[:, :, None] - self.surface[None, None]) ** 2).sum(-1).min(axis=(1, 2)))
+            gap_hand = np.sqrt(_nearest_sq(local.reshape(-1, 3), self.surface).reshape(len(poses), -1).min(1))
             gap = np.minimum(np.abs(low), gap_hand)
             cost = cost + c.support_penalty * 100.0 * np.maximum(0.0, gap - c.support_tolerance)
         if self._held and c.grasp_penalty > 0:
@@ -347,15 +391,15 @@ class ObjectTracker:
     def _hand_centre_px(self, centre: np.ndarray, K, E) -> np.ndarray:
         return _project(centre[None], K, E)[0][0]
 
-    def _start_grasps(self, mask, K, E, prev: np.ndarray) -> list[np.ndarray]:
+    def _start_grasps(self, pixels, K, E, prev: np.ndarray) -> list[np.ndarray]:
         """Set this frame's grasps (``_held``): the hands that grasped at the last tracked pose and
         still move with the object in the image (their centroid's image motion within a tenth of
         the mask's size, at least 3 px, of the mask centroid's). -> the poses (7,) of ``prev``
-        carried along by each of them (translation only)."""
+        carried along by each of them (translation only). pixels: the mask's (xs, ys)."""
         self._held = []
         if not self._grasp or self._mask_centre is None or not self.config.grasp_penalty:
             return []
-        ys, xs = np.nonzero(mask)
+        xs, ys = pixels
         centre = np.array([xs.mean(), ys.mean()])
         tol = max(3.0, 0.1 * max(np.ptp(xs), np.ptp(ys)))
         moved = centre - self._mask_centre
@@ -371,22 +415,22 @@ class ObjectTracker:
             carried.append(p)
         return carried
 
-    def _end_grasps(self, mask, K, E, pose: np.ndarray | None) -> None:
+    def _end_grasps(self, pixels, K, E, pose: np.ndarray | None) -> None:
         """After a frame: which hands grasp the object at its accepted ``pose`` (None: the frame
         was not tracked, so nothing carries over). A hand held this frame keeps its anchor (its
         centroid in the object's frame when the grasp began: re-anchoring every frame would let
         the object slide by up to the tolerance per frame). A new grasp begins where a hand is
         within ``grasp_engage`` of the surface and its centroid kept its place in the object's
         frame since the last frame (within half the tolerance): a hand still closing in is not
-        yet holding."""
+        yet holding. pixels: the mask's (xs, ys)."""
         held = {i for i, _, _ in self._held}
         self._held = []
         grasp, self._grasp = self._grasp, {}
         last, self._local = self._local, {}
-        if pose is None or not mask.any():
+        xs, ys = pixels
+        if pose is None or not len(xs):
             self._mask_centre = None
             return
-        ys, xs = np.nonzero(mask)
         self._mask_centre = np.array([xs.mean(), ys.mean()])
         R = rot.to_matrix(pose[3:])
         c = self.config
@@ -400,7 +444,7 @@ class ObjectTracker:
                 self._grasp[i] = (grasp[i][0], px)
             elif i in last and np.linalg.norm(centre - last[i]) <= c.grasp_tolerance / 2:
                 local = (g - pose[:3]) @ R
-                if np.sqrt(((local[:, None] - self.surface[None]) ** 2).sum(-1)).min() <= c.grasp_engage:
+                if np.sqrt(_nearest_sq(local, self.surface).min()) <= c.grasp_engage:
                     self._grasp[i] = (centre, px)
 
     def _refine(self, pose, K, E, obs, rounds: int, extra=(), anchor: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
@@ -554,7 +598,9 @@ class ObjectTracker:
         K = np.asarray(intrinsics, np.float64)
         E = np.asarray(world_to_camera, np.float64)
         before = self._rendered
-        observed = int(mask.sum()) >= c.min_mask_px
+        ys, xs = np.nonzero(mask)  # once per frame: the grasp prior's mask centroid and size
+        pixels = (xs, ys)
+        observed = len(xs) >= c.min_mask_px
         last = next((f for f in reversed(self.frames) if not f.frozen), None)
         if last is None and init_pose is None:
             if not observed:  # nothing to start from yet: an empty frame, filled in at the end
@@ -572,9 +618,9 @@ class ObjectTracker:
                 mode, h, frozen = self.machine.step(0.0, lambda: 0.0, lambda: 0.0, observed=False)
                 res = FrameResult(prev.copy(), 0.0, mode, True, 0.0, 0)
                 self.frames.append(res)
-                self._end_grasps(mask, K, E, None)
+                self._end_grasps(pixels, K, E, None)
                 return res
-            carried = self._start_grasps(mask, K, E, prev)  # the last pose moved by each grasping hand
+            carried = self._start_grasps(pixels, K, E, prev)  # the last pose moved by each grasping hand
             pred = None
             good = [f for f in self.frames[-2:] if not f.frozen]
             if len(good) == 2 and len(self.frames) >= 2 and not self.frames[-1].frozen and not self.frames[-2].frozen:
@@ -617,7 +663,7 @@ class ObjectTracker:
                 pose = prev.copy()
         res = FrameResult(np.asarray(pose, np.float64), float(h), mode, bool(frozen), float(iou), self._rendered - before)
         self.frames.append(res)
-        self._end_grasps(mask, K, E, None if frozen else res.pose)
+        self._end_grasps(pixels, K, E, None if frozen else res.pose)
         return res
 
     def finish(self) -> TrackResult:

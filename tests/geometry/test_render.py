@@ -216,6 +216,34 @@ def test_batched_hypotheses_equal_individual_renders():
     assert all(out["silhouette"][b].sum() > 20 for b in range(B))
 
 
+@pytest.mark.parametrize("device", DEVICES)
+def test_silhouette_overlap_matches_numpy_reference(device):
+    """The device-side IoU counts of rendered hypotheses equal the numpy reference, with a depth
+    occluder (a pixel hidden only where the object is behind it), a bool-like one (0 = always
+    hidden) and pixels outside the image."""
+    v, f = R.box_mesh((0.2, 0.15, 0.1))
+    scene = R.Scene([R.RenderMesh(v, f, instance_id=1)], device=device)
+    cam = look_at((0.5, -2.0, 1.3), (0.0, 0.0, 1.0))
+    K = np.array([80.0, 80.0, 40.0, 30.0])
+    rng = np.random.default_rng(5)
+    B = 9
+    hyps = np.concatenate([np.array([0, 0, 1.0]) + rng.normal(0, 0.08, (B, 3)), rot.from_axis_angle(rng.normal(0, 0.6, (B, 3)))], 1)
+    gpu = R.render_silhouettes(scene, K, cam, 80, 60, hyps.astype(np.float32), to_numpy=False)
+    host = {k: val.numpy() for k, val in gpu.items()}
+    observed = R.render_silhouettes(scene, K, cam, 80, 60, hyps[:1].astype(np.float32))["silhouette"][0]
+    inside = np.ones((60, 80), bool)
+    inside[:, 70:] = False
+    d = host["depth"][host["depth"] > 0]
+    occ = np.full((60, 80), np.inf, np.float32)
+    occ[10:40, 20:50] = float(np.median(d))  # in front of part of each hypothesis, behind the rest
+    occ[45:, :30] = 0.0
+    ref = R.silhouette_overlap_reference(host["instance"], host["depth"], 1, observed, inside, occ)
+    out = R.silhouette_overlap(gpu, 1, observed, inside, occ)
+    np.testing.assert_array_equal(out, ref)
+    assert out.shape == (B, 2) and (out[:, 0] <= out[:, 1]).all() and out[0, 0] > 100
+    assert ref[0, 0] < (observed & inside).sum()  # the occluder hid some of hypothesis 0's own pixels
+
+
 def test_batched_cameras_and_vertices():
     """Per-view cameras and per-view (B, V, 3) vertices in one launch equal separate renders."""
     sv, sf = uv_sphere(0.3, 12, 24)

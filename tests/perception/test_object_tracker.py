@@ -206,3 +206,28 @@ def test_grasp_prior_holds_a_carried_box_along_the_viewing_ray(scene):
     assert np.median(run["grasp"][:5]) < 0.03, run["grasp"]
     assert np.median(run["grasp"][10:]) < 0.04, run["grasp"]
     assert np.median(run["grasp"][10:]) < 0.7 * np.median(run["none"][10:]), (run["grasp"], run["none"])
+
+
+@pytest.mark.parametrize("occluder", [None, "depth", "bool"])
+def test_device_overlap_scores_like_numpy(scene, occluder):
+    """The GPU path of the score (IoU counted by a Warp kernel, forced here on the CPU device)
+    gives the numpy path's health for the same hypotheses, with and without an occluder."""
+    mesh, E, gt, masks = scene
+    t = 25
+    occ = None
+    if occluder is not None:
+        hide = np.zeros((H, W), bool)
+        hide[int(np.median(np.nonzero(masks[t])[0])):, :] = True
+        occ = np.where(hide, np.float32(1.5), np.float32(0.0)) if occluder == "depth" else hide
+    tracker = ObjectTracker(mesh, TrackerConfig(seed=4))
+    rng = np.random.default_rng(0)
+    hyps = gt[t] + np.column_stack([rng.normal(0, 0.03, (16, 3)), rng.normal(0, 0.05, (16, 4))])
+    hyps[:, 3:] /= np.linalg.norm(hyps[:, 3:], axis=1, keepdims=True)
+    obs = tracker._crop(masks[t], K, E, hyps, occ, None)
+    tracker.overlap_on_device = False
+    h_np, iou_np, _ = tracker._score(hyps, K, E, obs)
+    tracker.overlap_on_device = True
+    h_dev, iou_dev, _ = tracker._score(hyps, K, E, obs)
+    np.testing.assert_array_equal(iou_dev, iou_np)
+    np.testing.assert_array_equal(h_dev, h_np)
+    assert iou_np.max() > 0.5 and np.ptp(iou_np) > 0.05
