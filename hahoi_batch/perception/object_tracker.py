@@ -548,9 +548,14 @@ class ObjectTracker:
         # around the mask and itself (a wide crop would blur the comparison)
         obs = self._crop(mask, K, E, cand[:0], occluder, depth)
         h, iou, score = self._score(cand, K, E, obs)
+        # ranked on the mask alone: the coarse placements along the ray are guesses, and depth
+        # agreement at a guessed distance says little about the rotation (refinement weighs it)
+        score = score - h + iou
         top = list(np.argsort(score)[::-1][: c.register_keep])
         if prior is not None and len(cand) - 1 not in top:
             top.append(len(cand) - 1)  # the prior is always refined: the object may not have moved far
+        if obs.depth is not None and c.a_depth > 0:  # then start each where its depth meets the map's
+            cand[top] = self._depth_matched(cand[top], K, E, obs)
         best = (None, -np.inf, 0.0, -np.inf)
         for i in top:
             fine = self._crop(mask, K, E, cand[i][None], occluder, depth)
@@ -559,6 +564,26 @@ class ObjectTracker:
             if s > best[3]:
                 best = (p, hh, ii, s)
         return best[0], best[1], best[2]
+
+    def _depth_matched(self, poses, K, E, obs: "_Crop") -> np.ndarray:
+        """Poses (B, 7) moved along their viewing rays by the median depth difference between
+        their rendering and the observed depth map where both cover (unchanged where none do)."""
+        from hahoi_batch.geometry.render import render_silhouettes
+
+        S = self.config.render_size
+        r = render_silhouettes(self.scene, obs.intrinsics, E.astype(np.float32), S, S, poses.astype(np.float32))
+        self._rendered += len(poses)
+        out = np.array(poses, np.float64)
+        cam = -E[:, :3].T @ E[:, 3]
+        axis = E[2, :3]  # the camera's optical axis in the world
+        for b in range(len(out)):
+            both = r["silhouette"][b] & obs.mask & obs.inside & (obs.depth > 0)
+            if both.sum() >= 10:
+                dz = float(np.median(r["depth"][b][both] - obs.depth[both]))
+                ray = out[b, :3] - cam
+                ray /= max(np.linalg.norm(ray), 1e-9)
+                out[b, :3] -= ray * dz / max(float(ray @ axis), 0.1)
+        return out
 
     def _occluded_share(self, mask, occluder) -> float:
         """Share of the mask's bounding box, grown by a quarter, that the occluder covers: a rough

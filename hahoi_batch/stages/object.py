@@ -513,6 +513,8 @@ def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H,
 
     est = estimate_scale(mesh, result.poses[ref], K[ref], E[ref], W, H, masks[ref], depth[ref], config.scale,
                          reregister=reregister, device=config.device, align=align)
+    if log:
+        log("object scale scores: " + ", ".join(f"{s:.2f}:{m:.3f}" for s, m in zip(est.scales, est.scores)))
     return float(est.scale), bool(est.reregistered)
 
 

@@ -231,3 +231,20 @@ def test_device_overlap_scores_like_numpy(scene, occluder):
     np.testing.assert_array_equal(iou_dev, iou_np)
     np.testing.assert_array_equal(h_dev, h_np)
     assert iou_np.max() > 0.5 and np.ptp(iou_np) > 0.05
+
+
+def test_register_with_a_depth_map_finds_the_face(scene):
+    """With a depth map the global search ranks its coarse placements on the mask alone: depth
+    agreement at a guessed distance along the ray says little about the rotation, and ranking on it
+    had kept a box lying on the wrong face."""
+    from hahoi_batch.geometry.render import RenderMesh, render_silhouettes
+
+    mesh, E, gt, masks = scene
+    sym = symmetries(mesh.vertices, mesh.faces)
+    errs = []
+    for t in (0, 20, 40):
+        depth = render_silhouettes(RenderMesh(vertices=mesh.vertices, faces=mesh.faces), K, E, W, H, gt[t][None], device="cpu")["depth"][0]
+        pose, h, _ = ObjectTracker(mesh, TrackerConfig(seed=5)).register(masks[t], K, E, depth=depth, depth_hint=2.5)
+        errs.append(float(rotation_error_deg(pose[3:][None], gt[t][3:][None], sym)[0]))
+        assert h > 0.8
+    assert max(errs) < 10.0, errs
