@@ -565,7 +565,7 @@ class ObjectTracker:
                 best = (p, hh, ii, s)
         return best[0], best[1], best[2]
 
-    def _depth_matched(self, poses, K, E, obs: "_Crop") -> np.ndarray:
+    def _depth_matched(self, poses, K, E, obs: _Crop) -> np.ndarray:
         """Poses (B, 7) moved along their viewing rays by the median depth difference between
         their rendering and the observed depth map where both cover (unchanged where none do)."""
         from hahoi_batch.geometry.render import render_silhouettes
