@@ -214,6 +214,29 @@ def _nearest_sq(points: np.ndarray, targets: np.ndarray) -> np.ndarray:
     return np.maximum(d2.min(1).astype(np.float64) + (p * p).sum(1), 0.0)
 
 
+def depth_gaps(rendered_depth: np.ndarray, silhouette: np.ndarray, observed: np.ndarray, depth: np.ndarray,
+               min_px: int) -> np.ndarray:
+    """(B,) median rendered-minus-observed depth [m] of B renders (B, H, W) where the silhouette,
+    the observed mask (H, W) or (B, H, W) and the depth map (> 0) all cover; NaN where fewer than
+    ``min_px`` pixels do."""
+    both = silhouette & observed & (depth > 0)
+    depth = np.broadcast_to(depth, both.shape)
+    return np.array([float(np.median(rendered_depth[b][both[b]] - depth[b][both[b]])) if both[b].sum() >= min_px else np.nan
+                     for b in range(len(both))])
+
+
+def shifted_along_rays(poses: np.ndarray, dz: np.ndarray, world_to_camera: np.ndarray) -> np.ndarray:
+    """Poses (B, 7) moved along their viewing rays (scaled about the camera) so that their camera
+    depth changes by -dz (B,) [m]; NaN dz leaves a pose. world_to_camera (3, 4) or (B, 3, 4)."""
+    out = np.array(poses, np.float64)
+    E = np.broadcast_to(world_to_camera, (len(out), 3, 4))
+    for b in np.flatnonzero(np.isfinite(dz)):
+        cam = -E[b][:, :3].T @ E[b][:, 3]
+        z = float(E[b][2, :3] @ out[b, :3] + E[b][2, 3])
+        out[b, :3] = cam + (out[b, :3] - cam) * (1.0 - dz[b] / max(z, 1e-6))
+    return out
+
+
 def _project(points_w: np.ndarray, K: np.ndarray, E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pixels (..., 2) and camera depth (...,) of world points (..., 3)."""
     pc = points_w @ E[:, :3].T + E[:, 3]
@@ -573,17 +596,7 @@ class ObjectTracker:
         S = self.config.render_size
         r = render_silhouettes(self.scene, obs.intrinsics, E.astype(np.float32), S, S, poses.astype(np.float32))
         self._rendered += len(poses)
-        out = np.array(poses, np.float64)
-        cam = -E[:, :3].T @ E[:, 3]
-        axis = E[2, :3]  # the camera's optical axis in the world
-        for b in range(len(out)):
-            both = r["silhouette"][b] & obs.mask & obs.inside & (obs.depth > 0)
-            if both.sum() >= 10:
-                dz = float(np.median(r["depth"][b][both] - obs.depth[both]))
-                ray = out[b, :3] - cam
-                ray /= max(np.linalg.norm(ray), 1e-9)
-                out[b, :3] -= ray * dz / max(float(ray @ axis), 0.1)
-        return out
+        return shifted_along_rays(poses, depth_gaps(r["depth"], r["silhouette"], obs.mask & obs.inside, obs.depth, 10), E)
 
     def _occluded_share(self, mask, occluder) -> float:
         """Share of the mask's bounding box, grown by a quarter, that the occluder covers: a rough

@@ -39,7 +39,7 @@ import numpy as np
 from hahoi_batch.geometry import rotations as rot
 from hahoi_batch.perception.object_mesh import PRIMITIVES, load_template, primitive_dims_from_extent, primitive_mesh
 from hahoi_batch.perception.object_tracker import (
-    HEALTHY, INTERPOLATED, REREGISTER, ObjectTracker, TrackResult, interpolate_frozen,
+    HEALTHY, INTERPOLATED, REREGISTER, ObjectTracker, TrackResult, depth_gaps, interpolate_frozen, shifted_along_rays,
 )
 from hahoi_batch.stages.object_config import ObjectConfig
 from hahoi_batch.structures import ObjectMesh, ObjectTrack, Trajectory, TRACKER_MODES
@@ -537,19 +537,9 @@ def _depth_aligned(mesh, poses, K, E, W, H, masks, depth, device=None) -> np.nda
     scale (a tracker that balanced both at the wrong scale sits in between)."""
     from hahoi_batch.geometry.render import RenderMesh, render_silhouettes
 
-    out = np.array(poses, np.float64)
     m = RenderMesh(vertices=np.asarray(mesh.vertices, np.float32), faces=np.asarray(mesh.faces, np.int32))
-    r = render_silhouettes(m, K.astype(np.float32), E.astype(np.float32), W, H, out.astype(np.float32), device=device)
-    for n in range(len(out)):
-        both = r["silhouette"][n] & masks[n] & (depth[n] > 0)
-        if both.sum() < 20:
-            continue
-        dz = float(np.median(r["depth"][n][both] - depth[n][both]))
-        cam = -E[n][:, :3].T @ E[n][:, 3]
-        ray = out[n, :3] - cam
-        z = float((E[n][:, :3] @ out[n, :3] + E[n][:, 3])[2])
-        out[n, :3] = cam + ray * (1.0 - dz / max(z, 1e-6))  # scaling about the camera moves camera z by -dz
-    return out
+    r = render_silhouettes(m, K.astype(np.float32), E.astype(np.float32), W, H, np.asarray(poses, np.float32), device=device)
+    return shifted_along_rays(poses, depth_gaps(r["depth"], r["silhouette"], masks, depth, 20), E)
 
 
 # --- QC and tau0 --------------------------------------------------------------------------------
