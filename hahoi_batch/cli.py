@@ -84,6 +84,23 @@ def _cmd_validate(args) -> int:
     return 0 if report.ok else 1
 
 
+def _body(name: str, model_dir: str | None, gender: str = "neutral"):
+    """The body model ``name`` (SMPL-X / SMPL-H from ``model_dir``), or a usage error saying why not."""
+    from hahoi_batch.bodies import load_body
+
+    try:
+        return load_body(name, model_dir, gender)
+    except (FileNotFoundError, ValueError) as e:
+        raise UsageError(f"body model {name}: {e}") from e
+
+
+def _add_body_args(p, choose: bool) -> None:
+    if choose:
+        p.add_argument("--body-model", default="anny", choices=["anny", "smplx", "smplh"], help="body model (default anny)")
+    p.add_argument("--body-model-dir", help="SMPL-X / SMPL-H model folder (SMPLX_NEUTRAL.npz ...), for smplx / smplh")
+    p.add_argument("--body-gender", default="neutral", choices=["neutral", "male", "female"], help="SMPL-X / SMPL-H model file (default neutral)")
+
+
 def _cmd_inspect(args) -> int:
     from hahoi_batch.inspect import inspect_dataset
 
@@ -92,14 +109,13 @@ def _cmd_inspect(args) -> int:
 
 
 def _cmd_export(args) -> int:
-    from hahoi_batch.bodies import load_body
     from hahoi_batch.dataset import open_dataset
     from hahoi_batch.export.formats import FORMATS, export_sequence
 
     if args.format not in FORMATS:
         raise UsageError(f"unknown format {args.format!r}; choose from {sorted(FORMATS)}")
     ds = open_dataset(args.path)
-    body = load_body(ds.body_model["name"])
+    body = _body(ds.body_model["name"], args.body_model_dir, args.body_gender)
     out = Path(args.out)
     n = 0
     for sid in ds.sequence_ids:
@@ -192,7 +208,6 @@ def _cmd_physics(args) -> int:
     """Project every sequence of a dataset (root or one shard) through physics into a new dataset
     with both trajectory kinds, in the same shard layout. Exit 0 when every sequence succeeded,
     1 when some failed (their physics trajectories are still written)."""
-    from hahoi_batch.bodies import load_body
     from hahoi_batch.dataset import open_dataset
     from hahoi_batch.export.shard import SHARD_RE, DatasetWriter
     from hahoi_batch.stages.physics.config import PhysicsConfig
@@ -213,7 +228,7 @@ def _cmd_physics(args) -> int:
     out = Path(args.out) if args.out else Path(str(root).rstrip("/") + "-physics")  # a shard: its dataset's root
     if out.exists() and any(out.iterdir()):
         raise UsageError(f"{out}: exists and is not empty; choose another --out")
-    body = load_body(ds.body_model["name"])
+    body = _body(ds.body_model["name"], args.body_model_dir, args.body_gender)
     config = PhysicsConfig()
     if args.worlds is not None:
         config = config.model_copy(update={"ppo": config.ppo.model_copy(update={"num_envs": args.worlds})})
@@ -245,7 +260,6 @@ def _cmd_human(args) -> int:
     import json
 
     from hahoi_batch import npz
-    from hahoi_batch.bodies import load_body
     from hahoi_batch.perception.models import ModelsMissing
     from hahoi_batch.stages.human import HumanConfig, reconstruct_human
     from hahoi_batch.stages.ingest import InputError, read_sidecar, sidecar_intrinsics
@@ -269,7 +283,7 @@ def _cmd_human(args) -> int:
     out = Path(args.out) if args.out else Path(video.stem + ".human.npz")
     log = (lambda line: print(line, file=sys.stderr)) if args.verbose else None
     try:
-        result = reconstruct_human(video, load_body("anny"), config, intrinsics=intrinsics, keypoints_file=keypoints,
+        result = reconstruct_human(video, _body(args.body_model, args.body_model_dir, args.body_gender), config, intrinsics=intrinsics, keypoints_file=keypoints,
                                    hands_file=hands, log=log)
     except ModelsMissing as e:
         raise UsageError(str(e)) from e
@@ -286,7 +300,6 @@ def _cmd_object(args) -> int:
     import json
 
     from hahoi_batch import npz
-    from hahoi_batch.bodies import load_body
     from hahoi_batch.perception.models import ModelsMissing
     from hahoi_batch.stages.human import HumanConfig, HumanResult, reconstruct_human
     from hahoi_batch.stages.ingest import InputError, read_sidecar, sidecar_intrinsics
@@ -300,7 +313,7 @@ def _cmd_object(args) -> int:
     try:
         if args.sidecar or sidecar.is_file():
             doc = read_sidecar(sidecar)
-        body = load_body("anny")
+        body = _body(args.body_model, args.body_model_dir, args.body_gender)
         if args.human:
             human = npz.load(args.human, HumanResult)
         else:
@@ -346,6 +359,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.set_defaults(func=_cmd_inspect)
 
     e = sub.add_parser("export", help="export a dataset to motion-imitation formats")
+    _add_body_args(e, choose=False)
     e.add_argument("path", help="dataset root")
     e.add_argument("--format", required=True, help="protomotions | isaaclab-amp")
     e.add_argument("--out", required=True, help="output directory")
@@ -381,6 +395,7 @@ def build_parser() -> argparse.ArgumentParser:
         mp.set_defaults(func=_cmd_models)
 
     hu = sub.add_parser("human", help="run the human stage on one video: body fit over time, world frame, camera, QC")
+    _add_body_args(hu, choose=True)
     hu.add_argument("video", help="video file")
     hu.add_argument("--out", help="output .npz (default: ./VIDEO_STEM.human.npz)")
     hu.add_argument("--sidecar", help="sidecar JSON (default: VIDEO.json, when present) for the intrinsics")
@@ -392,6 +407,7 @@ def build_parser() -> argparse.ArgumentParser:
     hu.set_defaults(func=_cmd_human)
 
     ob = sub.add_parser("object", help="run the object stage on one video: masks, metric mesh, health-gated 6-DoF tracking, QC")
+    _add_body_args(ob, choose=True)
     ob.add_argument("video", help="video file")
     ob.add_argument("--human", help="the human stage's result (.npz from 'hahoi-batch human'); default: run it here")
     ob.add_argument("--out", help="output .npz (default: ./VIDEO_STEM.object.npz)")
@@ -403,6 +419,7 @@ def build_parser() -> argparse.ArgumentParser:
     ob.set_defaults(func=_cmd_object)
 
     ph = sub.add_parser("physics", help="project a dataset's kinematic trajectories through physics (PPO residual PD controller)")
+    _add_body_args(ph, choose=False)
     ph.add_argument("path", help="dataset root or one shard directory (shards/shard-NNNNN)")
     ph.add_argument("--device", default="cpu", help="Warp device: cpu or cuda:0 (default cpu)")
     ph.add_argument("--out", help="new dataset root (default: ROOT-physics, ROOT = PATH or the shard's dataset root)")

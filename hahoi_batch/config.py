@@ -109,8 +109,25 @@ class Testing(Strict):
 
 
 class BodyModelConfig(Strict):
-    name: Literal["anny"] = "anny"
-    model_dir: str | None = Field(None, description="SMPL-X/SMPL-H model directory (for name smplx); unused for anny.")
+    """The body model every stage and the dataset use (``bodies.load_body``)."""
+
+    name: Literal["anny", "smplx", "smplh"] = "anny"
+    model_dir: str | None = Field(None, description="Folder (or .npz file) of the SMPL-X / SMPL-H model: SMPLX_NEUTRAL.npz etc., the official files under their licence (never downloaded). Required for smplx and smplh; unused for anny.")
+    gender: Literal["neutral", "male", "female"] = Field("neutral", description="SMPL-X / SMPL-H model file to use.")
+    num_betas: int = Field(10, ge=1, le=300, description="SMPL-X / SMPL-H shape parameters fitted (at most what the file has).")
+
+    @model_validator(mode="after")
+    def _needs_model_dir(self):
+        if self.name != "anny" and not self.model_dir:
+            raise ValueError(f"body_model.model_dir is required for {self.name!r}: the folder holding "
+                             f"{self.name.upper()}_{self.gender.upper()}.npz")
+        return self
+
+    def load(self):
+        """The configured body model (loaded once per process)."""
+        from hahoi_batch.bodies import load_body
+
+        return load_body(self.name, self.model_dir, self.gender, self.num_betas)
 
 
 class Job(Strict):
@@ -164,6 +181,8 @@ def _resolve_paths(raw: dict, base: Path) -> dict:
     for key in ("output", "work_dir", "evaluate_against"):
         if raw.get(key) is not None:
             raw[key] = fix(raw[key])
+    if isinstance(raw.get("body_model"), dict) and raw["body_model"].get("model_dir") is not None:
+        raw["body_model"] = dict(raw["body_model"], model_dir=fix(raw["body_model"]["model_dir"]))
     return raw
 
 

@@ -21,6 +21,23 @@ def anny():
 
 
 @pytest.fixture(scope="session")
+def smplx_model_dir(tmp_path_factory) -> Path:
+    """A folder with a synthetic SMPL-X model file (``synth.smplx_model``: not the licensed model)."""
+    from hahoi_batch.synth.smplx_model import write_smplx_model
+
+    root = tmp_path_factory.mktemp("smplx_model")
+    write_smplx_model(root / "SMPLX_NEUTRAL.npz", kind="smplx", seed=0)
+    return root
+
+
+@pytest.fixture(scope="session")
+def smplx_body(smplx_model_dir):
+    from hahoi_batch.bodies import load_body
+
+    return load_body("smplx", str(smplx_model_dir))
+
+
+@pytest.fixture(scope="session")
 def synth_sequences(anny):
     """Three short ground-truth sequences (lift/box, carry/cylinder, sit/chair)."""
     from hahoi_batch.synth.motion import SynthSpec, generate

@@ -47,6 +47,14 @@ def test_defaults_are_documented():
         ("- just\n- a list\n", "expected a mapping"),
         ("corpus: {inputs: [corpus]\n", "not valid YAML"),
         (
+            "corpus: {inputs: [corpus]}\noutput: out\nbody_model: {name: smplx}\n",
+            "body_model.model_dir is required for 'smplx'",
+        ),
+        (
+            "corpus: {inputs: [corpus]}\noutput: out\nbody_model: {name: smpl, model_dir: m}\n",
+            "body_model.name: Input should be 'anny', 'smplx' or 'smplh'",
+        ),
+        (
             "corpus: {inputs: [corpus]}\noutput: out\nretries: {max_attempts: 0}\n",
             "retries.max_attempts: Input should be greater than or equal to 1",
         ),
@@ -57,6 +65,18 @@ def test_bad_job_files(tmp_path, text, message):
         load_job(_job(tmp_path, text))
     assert message in str(e.value)
     assert str(tmp_path / "job.yaml") in str(e.value)
+
+
+def test_body_model_dir_is_resolved_and_loaded(tmp_path, smplx_model_dir):
+    job = load_job(_job(tmp_path, f"corpus: {{inputs: [corpus]}}\noutput: out\nbody_model: {{name: smplx, model_dir: models}}\n"))
+    assert job.body_model.model_dir == str(tmp_path / "models")  # against the job file's directory
+    from hahoi_batch.runner.pipeline import SetupError, body_model
+
+    with pytest.raises(SetupError, match="no smplx model"):
+        body_model(job.body_model)  # nothing there yet
+    job = job.model_copy(update={"body_model": job.body_model.model_copy(update={"model_dir": str(smplx_model_dir)})})
+    body = body_model(job.body_model)
+    assert body.name == "smplx" and len(body.joint_names) == 55 and len(body.shape_labels) == 10
 
 
 def test_missing_job_file(tmp_path):

@@ -34,7 +34,7 @@ from collections import OrderedDict
 import numpy as np
 import torch
 
-from hahoi_batch.bodies.base import PosedBody, RestBody
+from hahoi_batch.bodies.base import FIT_LANDMARKS, FitRig, PosedBody, RestBody
 from hahoi_batch.geometry import rotations as rot
 
 CONTACT_PARTS = (
@@ -60,6 +60,15 @@ SKIN_TOP_K = 4
 """Skinning influences kept per vertex in ``RestBody`` (weights renormalised)."""
 
 _SHAPE_CACHE_SIZE = 8
+
+# FIT_LANDMARKS (MediaPipe names) -> Anny's COCO-WholeBody keypoint regressor labels.
+_LANDMARK_TO_COCO = {name: name for name in FIT_LANDMARKS} | {
+    "left_foot_index": "left_big_toe", "right_foot_index": "right_big_toe"}
+
+# Bones a fit holds at rest: twist segments (their parents' rotations already express the twist),
+# face, eyes and toes, which no detector here constrains.
+_FROZEN_PREFIXES = ("upperarm02", "lowerarm02", "upperleg02", "lowerleg02", "eye", "jaw", "tongue",
+                    "toe", "special", "oris", "levator", "orbicularis", "temporalis", "risorius")
 
 # Anny finger chains, MediaPipe finger order: thumb, index, middle, ring, pinky. Each chain is the
 # three phalanx bones; MediaPipe points 1-3 (or 5-7, ...) are their heads, point 4 (8, ...) the tip.
@@ -274,6 +283,39 @@ class AnnyBody:
     def part_of_joint(self) -> np.ndarray:
         """(J,) index into ``contact_parts`` of each joint (bone)."""
         return self._part_of_joint.copy()
+
+    def fit_rig(self) -> FitRig:
+        """Landmarks from Anny's COCO-WholeBody keypoint regressor (each carried by the bone that
+        dominates the skinning of its vertices), hands as in ``forward``, phenotype in [0, 1]."""
+        from anny.keypoints import KeypointsRegressor
+
+        names = self.joint_names
+        reg = KeypointsRegressor.coco(self.model)
+        coco = reg.regression_weights.detach().cpu().numpy()
+        weights = coco[[reg.labels.index(_LANDMARK_TO_COCO[n]) for n in FIT_LANDMARKS]]  # (21, V)
+        skin_i = self.model.vertex_bone_indices.detach().cpu().numpy()
+        skin_w = self.model.vertex_bone_weights.detach().cpu().numpy()
+        influence = np.zeros((coco.shape[1], len(names)))
+        np.add.at(influence, (np.arange(coco.shape[1])[:, None].repeat(skin_i.shape[1], 1), skin_i), skin_w)
+        pair = lambda fmt: np.array([names.index(fmt.format(s)) for s in "LR"])  # noqa: E731
+
+        def rest_points(shape):
+            entry = self._rest_cache_entry(shape)
+            return entry["joints"], entry["vertices"]
+
+        P = len(self.shape_labels)
+        return FitRig(
+            rest_points=rest_points,
+            landmark_weights=weights,
+            landmark_bones=np.argmax(weights @ influence, axis=1),
+            hand_joints=self._hand_joint.copy(),
+            tip_vertices=self._tip_vertex.copy(),
+            thighs=pair("upperleg01.{}"), shins=pair("lowerleg01.{}"),
+            upper_arms=pair("upperarm01.{}"), forearms=pair("lowerarm01.{}"),
+            fingers=np.array([j for j, n in enumerate(names) if n.startswith(("finger", "metacarpal"))]),
+            frozen=np.array([j for j, n in enumerate(names) if n.startswith(_FROZEN_PREFIXES)]),
+            shape_low=np.zeros(P), shape_high=np.ones(P), shape_step=0.02,
+        )
 
     # --- helpers -----------------------------------------------------------------------------
 

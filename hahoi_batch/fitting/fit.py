@@ -134,7 +134,7 @@ def _limb_ik(skeleton: Skeleton, shape, root_t, root_R, pose: np.ndarray, rel3d:
     axes): each thigh turned so its knee lands on the observed one with the knee's hinge axis in
     the observed leg plane, the knee flexed to the observed angle, each upper arm and forearm
     swung onto the observed elbow and wrist. Other joints keep ``pose``."""
-    names = skeleton.body.joint_names
+    rig = skeleton.rig
     k_of = {j: int(np.flatnonzero(skeleton.fitted == j)[0]) for j in skeleton.fitted}
     pose = pose.copy()
     dt = skeleton.dtype
@@ -149,10 +149,9 @@ def _limb_ik(skeleton: Skeleton, shape, root_t, root_R, pose: np.ndarray, rel3d:
         local = np.einsum("tji,tjk,tkl->til", G[:, parent], delta, G[:, bone])  # G_p^T delta G_b
         pose[:, k_of[bone]] = rot.to_axis_angle(rot.from_matrix(local))
 
-    for side in ("left", "right"):
-        s = side[0].upper()
+    for s, side in enumerate(("left", "right")):
         hip, knee, ankle = (POINT[f"{side}_{n}"] for n in ("hip", "knee", "ankle"))
-        thigh, shin = names.index(f"upperleg01.{s}"), names.index(f"lowerleg01.{s}")
+        thigh, shin = int(rig.thighs[s]), int(rig.shins[s])
         G, pts = fk()
         d_obs, d_cur = rel3d[:, knee] - rel3d[:, hip], pts[:, knee] - pts[:, hip]
         shin_obs = rel3d[:, ankle] - rel3d[:, knee]
@@ -166,10 +165,9 @@ def _limb_ik(skeleton: Skeleton, shape, root_t, root_R, pose: np.ndarray, rel3d:
         cosang = (d_obs * shin_obs).sum(-1) / (np.linalg.norm(d_obs, axis=-1) * np.linalg.norm(shin_obs, axis=-1)).clip(1e-9)
         pose[:, k_of[shin]] = 0.0
         pose[:, k_of[shin], 0] = np.arccos(np.clip(cosang, -1.0, 1.0))
-        for bone_name, a, b in ((f"upperarm01.{s}", f"{side}_shoulder", f"{side}_elbow"),
-                                (f"lowerarm01.{s}", f"{side}_elbow", f"{side}_wrist")):
+        for bone, a, b in ((int(rig.upper_arms[s]), f"{side}_shoulder", f"{side}_elbow"),
+                           (int(rig.forearms[s]), f"{side}_elbow", f"{side}_wrist")):
             G, pts = fk()
-            bone = names.index(bone_name)
             set_world(bone, _align(pts[:, POINT[b]] - pts[:, POINT[a]], rel3d[:, POINT[b]] - rel3d[:, POINT[a]]), G)
     return pose
 
@@ -281,7 +279,7 @@ def fit_sequence(kp: SequenceKeypoints, intrinsics: np.ndarray, skeleton: Skelet
         return torch.stack([k[..., 0] * x[..., 0] / z + k[..., 2], k[..., 1] * x[..., 1] / z + k[..., 3]], -1)
 
     def loss_terms(torso_only: bool, use_2d: bool = True):
-        out = skeleton.forward(shape.clamp(0.0, 1.0), root_t, _axis_angle_to_matrix(root_aa), pose * dof_mask)
+        out = skeleton.forward(skeleton.clamp_shape(shape), root_t, _axis_angle_to_matrix(root_aa), pose * dof_mask)
         terms = {}
         cam_body = to_cam(out.body)
         wb = bc * torso_mask if torso_only else bc
@@ -342,7 +340,7 @@ def fit_sequence(kp: SequenceKeypoints, intrinsics: np.ndarray, skeleton: Skelet
         reproj = np.array([np.median(err[t, confident[t]]) if confident[t].any() else np.nan for t in range(T)])
         c = lambda x: x.detach().cpu().numpy().astype(np.float64)  # noqa: E731
         return HumanFit(
-            shape=np.clip(c(shape), 0.0, 1.0), root_pos=c(root_t), root_rot=c(_axis_angle_to_matrix(root_aa)),
+            shape=np.clip(c(shape), skeleton.shape_low, skeleton.shape_high), root_pos=c(root_t), root_rot=c(_axis_angle_to_matrix(root_aa)),
             pose=c(pose * dof_mask), joints=c(out.joints), body_points=c(out.body), hand_points=c(out.hands),
             reproj_px=reproj, observed=present, seconds=time.perf_counter() - t_start,
         )
@@ -361,7 +359,7 @@ def fit_sequence(kp: SequenceKeypoints, intrinsics: np.ndarray, skeleton: Skelet
     run([root_aa, root_t, pose, shape], it2, False, "stage 2 (all)")
     if it3 > 0:
         with torch.no_grad():
-            est = shape.clamp(0.0, 1.0).cpu().numpy()
+            est = skeleton.clamp_shape(shape).cpu().numpy()
         skeleton.relinearize(est)
         with torch.no_grad():
             shape.copy_(skeleton.base_shape)

@@ -3,9 +3,11 @@ the model's points that the detectors see (MediaPipe body landmarks and the 2 x 
 
 Each observed point is attached rigidly to one bone: ``x = x_bone + G_bone (p_rest - rest_bone)``
 with ``G_bone`` the bone's world rotation relative to the rest pose (the body model's kinematics,
-``bodies/anny.py``). Rest joints and rest points depend on the shape; here they are linear in it
-around a base shape (a Jacobian from finite differences of the body model), which is exact enough
-for the small shape updates a fit makes and keeps every iteration a few small matrix products.
+``bodies/base.py``); which points and joints play which role comes from the model's
+``fit_rig()``. Rest joints and rest points depend on the shape; here they are linear in it
+around a base shape (a Jacobian from finite differences of the body model: exact for SMPL-X's
+betas, and exact enough for the small phenotype updates a fit of Anny makes), which keeps every
+iteration a few small matrix products.
 Call ``relinearize`` to move the base when the shape has moved far.
 
 Shapes: T frames, J joints, K fitted bones, N observed points, P shape parameters.
@@ -18,28 +20,13 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from hahoi_batch.bodies.base import FIT_LANDMARKS
 from hahoi_batch.perception.mediapipe import BODY_LANDMARKS
 
-# Body landmarks (MediaPipe order) -> Anny's COCO-WholeBody keypoint regressor labels.
-_MEDIAPIPE_TO_COCO = {
-    "nose": "nose", "left_eye": "left_eye", "right_eye": "right_eye", "left_ear": "left_ear",
-    "right_ear": "right_ear", "left_shoulder": "left_shoulder", "right_shoulder": "right_shoulder",
-    "left_elbow": "left_elbow", "right_elbow": "right_elbow", "left_wrist": "left_wrist",
-    "right_wrist": "right_wrist", "left_hip": "left_hip", "right_hip": "right_hip",
-    "left_knee": "left_knee", "right_knee": "right_knee", "left_ankle": "left_ankle",
-    "right_ankle": "right_ankle", "left_heel": "left_heel", "right_heel": "right_heel",
-    "left_foot_index": "left_big_toe", "right_foot_index": "right_big_toe",
-}
-BODY_POINTS = tuple(i for i, name in enumerate(BODY_LANDMARKS) if name in _MEDIAPIPE_TO_COCO)
-"""MediaPipe body landmark indices the skeleton models (21 of 33: no mouth, inner/outer eyes or
-the hand points of the pose model, which the hand landmarks cover better)."""
-POINT = {BODY_LANDMARKS[i]: k for k, i in enumerate(BODY_POINTS)}
+BODY_POINTS = tuple(BODY_LANDMARKS.index(name) for name in FIT_LANDMARKS)
+"""MediaPipe body landmark indices the skeleton models (``bodies.base.FIT_LANDMARKS``, 21 of 33)."""
+POINT = {name: k for k, name in enumerate(FIT_LANDMARKS)}
 """MediaPipe landmark name -> index into the modelled body points (``BODY_POINTS`` order)."""
-
-# Bones held at the rest pose while fitting: twist segments (their parents' rotations already
-# express the twist), face, eyes and toes, which no detector here constrains.
-_FROZEN_PREFIXES = ("upperarm02", "lowerarm02", "upperleg02", "lowerleg02", "eye", "jaw", "tongue",
-                    "toe", "special", "oris", "levator", "orbicularis", "temporalis", "risorius")
 
 
 def _axis_angle_to_matrix(aa: torch.Tensor) -> torch.Tensor:
@@ -71,23 +58,20 @@ class Posed:
 
 
 class Skeleton:
-    """Differentiable skeleton of an ``AnnyBody`` (see the module docstring).
+    """Differentiable skeleton of a body model (see the module docstring), built from its
+    ``fit_rig()``.
 
     fitted: (K,) joint indices whose rotations are free parameters (all but the root, which gets
-    its own root rotation, and the frozen bones); ``knee`` / ``elbow``: indices into ``fitted`` of
-    the single-hinge joints the joint-limit prior constrains.
+    its own root rotation, and the rig's frozen joints); ``knee`` / ``elbow`` / ``fingers``: indices
+    into ``fitted`` of the shins, forearms and finger joints.
     """
 
     def __init__(self, body, base_shape: np.ndarray | None = None, dtype=torch.float32, device="cpu"):
-        from anny.keypoints import KeypointsRegressor
-
-        if body.name != "anny":
-            raise ValueError(f"fitting supports the 'anny' body model, not {body.name!r}")
         self.body = body
+        self.rig = rig = body.fit_rig()
         self.dtype, self.device = dtype, torch.device(device)
-        names = body.joint_names
         self.parents = np.asarray(body.parents)
-        J = len(names)
+        J = len(self.parents)
         depth = np.zeros(J, dtype=np.int64)
         for j in range(1, J):
             depth[j] = depth[self.parents[j]] + 1
@@ -96,45 +80,43 @@ class Skeleton:
              torch.as_tensor(self.parents[depth == d], device=self.device))
             for d in range(1, int(depth.max()) + 1)
         ]
-        self.fitted = np.array([j for j in range(1, J) if not names[j].startswith(_FROZEN_PREFIXES)])
-        self.knee = np.array([int(np.flatnonzero(self.fitted == names.index(f"lowerleg01.{s}"))[0]) for s in "LR"])
-        self.elbow = np.array([int(np.flatnonzero(self.fitted == names.index(f"lowerarm01.{s}"))[0]) for s in "LR"])
-        self.fingers = np.array([k for k, j in enumerate(self.fitted)
-                                 if names[j].startswith(("finger", "metacarpal"))])
-
-        # Observed points: weights over rest vertices (regressor rows, tip vertices) or a joint.
-        reg = KeypointsRegressor.coco(body.model)
-        coco = reg.regression_weights.detach().cpu().numpy()
-        rows = [reg.labels.index(_MEDIAPIPE_TO_COCO[BODY_LANDMARKS[i]]) for i in BODY_POINTS]
-        self._body_weights = coco[rows]  # (Nb, V)
-        skin_i = body.model.vertex_bone_indices.detach().cpu().numpy()
-        skin_w = body.model.vertex_bone_weights.detach().cpu().numpy()
-        influence = np.zeros((coco.shape[1], J))
-        np.add.at(influence, (np.arange(coco.shape[1])[:, None].repeat(skin_i.shape[1], 1), skin_i), skin_w)
-        self._body_bone = np.argmax(self._body_weights @ influence, axis=1)
-        # Hand points: joints (wrist, phalanx heads) and fingertip vertices, as AnnyBody.forward.
-        self._hand_joint = body._hand_joint.copy()  # (2, 21)
-        self._tip_vertex = body._tip_vertex.copy()  # (2, 5)
+        frozen = set(np.asarray(rig.frozen).tolist())
+        self.fitted = np.array([j for j in range(1, J) if j not in frozen])
+        k_of = {int(j): k for k, j in enumerate(self.fitted)}
+        self.knee = np.array([k_of[int(j)] for j in rig.shins])
+        self.elbow = np.array([k_of[int(j)] for j in rig.forearms])
+        self.fingers = np.array([k_of[int(j)] for j in rig.fingers if int(j) in k_of], dtype=np.int64)
+        self._body_weights = np.asarray(rig.landmark_weights, np.float64)  # (Nb, V)
+        self._body_bone = np.asarray(rig.landmark_bones, np.int64)
+        self._hand_joint = np.asarray(rig.hand_joints, np.int64).copy()  # (2, 21)
+        self._tip_vertex = np.asarray(rig.tip_vertices, np.int64).copy()  # (2, 5)
+        self.shape_low, self.shape_high = np.asarray(rig.shape_low, np.float64), np.asarray(rig.shape_high, np.float64)
         self.relinearize(body.default_shape() if base_shape is None else base_shape)
+
+    def clamp_shape(self, shape: torch.Tensor) -> torch.Tensor:
+        """``shape`` (P,) within the body model's bounds."""
+        lo = torch.as_tensor(self.shape_low, dtype=shape.dtype, device=shape.device)
+        hi = torch.as_tensor(self.shape_high, dtype=shape.dtype, device=shape.device)
+        return torch.minimum(torch.maximum(shape, lo), hi)
 
     # --- shape linearisation -----------------------------------------------------------------
 
     def _rest_quantities(self, shape: np.ndarray) -> np.ndarray:
         """Flat vector of rest joints (J, 3), body points (Nb, 3), fingertip points (2, 5, 3)."""
-        entry = self.body._rest_cache_entry(np.asarray(shape, dtype=np.float64))
-        joints, verts = entry["joints"], entry["vertices"]
+        joints, verts = self.rig.rest_points(np.asarray(shape, dtype=np.float64))
         body = self._body_weights @ verts
         tips = verts[self._tip_vertex]
         return np.concatenate([joints.reshape(-1), body.reshape(-1), tips.reshape(-1)])
 
-    def relinearize(self, shape: np.ndarray, step: float = 0.02) -> None:
+    def relinearize(self, shape: np.ndarray) -> None:
         """Rest quantities and their shape Jacobian (central differences) around ``shape`` (P,)."""
-        shape = np.clip(np.asarray(shape, dtype=np.float64), 0.0, 1.0)
+        shape = np.clip(np.asarray(shape, dtype=np.float64), self.shape_low, self.shape_high)
+        step = self.rig.shape_step
         base = self._rest_quantities(shape)
         jac = np.zeros((base.shape[0], shape.shape[0]))
         for k in range(shape.shape[0]):
             lo, hi = shape.copy(), shape.copy()
-            lo[k], hi[k] = max(shape[k] - step, 0.0), min(shape[k] + step, 1.0)
+            lo[k], hi[k] = max(shape[k] - step, self.shape_low[k]), min(shape[k] + step, self.shape_high[k])
             jac[:, k] = (self._rest_quantities(hi) - self._rest_quantities(lo)) / (hi[k] - lo[k])
         t = lambda a: torch.as_tensor(a, dtype=self.dtype, device=self.device)  # noqa: E731
         self.base_shape = t(shape)

@@ -39,7 +39,7 @@ def _now() -> str:
 def write_shard(job: Job, index: int, records: list[dict]) -> dict:
     """Write shard ``index`` from the successful records (a Ray task). Idempotent: a shard that
     is already complete with the same sequences is left as it is."""
-    body = pipeline.body_model(job.body_model.name, job.body_model.model_dir)
+    body = pipeline.body_model(job.body_model)
     root = Path(job.output)
     ids = sorted(r["sequence_id"] for r in records)
     existing = read_manifest(root / "shards" / shard_name(index))
@@ -121,7 +121,7 @@ def convert(job: Job, job_file: str | None = None, stream=None) -> dict:
     t_start = time.perf_counter()
     items = enumerate_corpus(job.corpus)
     root = Path(job.output)
-    body = pipeline.body_model(job.body_model.name, job.body_model.model_dir)
+    body = pipeline.body_model(job.body_model)
     writer = DatasetWriter.open(root, body, job.shard_size)
     store = Store(job.work_path)
 

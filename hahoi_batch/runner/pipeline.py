@@ -43,11 +43,15 @@ class SetupError(InputError):
     """A stage cannot run on this machine (e.g. model files not pulled): retrying will not help."""
 
 
-def body_model(name: str = "anny", model_dir: str | None = None):
-    """The job's body model, loaded once per process."""
-    from hahoi_batch.bodies import load_body
+def body_model(config=None):
+    """The job's body model (a ``config.BodyModelConfig``; default Anny), loaded once per process.
+    A missing SMPL-X / SMPL-H model file is a setup error: no sequence can run without it."""
+    from hahoi_batch.config import BodyModelConfig
 
-    return load_body(name, model_dir)
+    try:
+        return (config or BodyModelConfig()).load()
+    except (FileNotFoundError, ValueError) as e:
+        raise SetupError(f"body model: {e}") from e
 
 
 def _sha256_uri(uri: str) -> tuple[str, str | None]:
@@ -185,7 +189,7 @@ def step_synth(record: dict, job: Job) -> dict:
 
     def compute():
         ingested = store.get("ingest", record["key"], Ingested)
-        body = body_model(job.body_model.name, job.body_model.model_dir)
+        body = body_model(job.body_model)
         seq = synthesize(ingested, cfg, body)
         seq.qc.update(kinematic_qc(seq.trajectories["kinematic"], seq.mesh, body, seq.fps))
         seq.code_version = __version__
@@ -211,7 +215,7 @@ def step_human(record: dict, job: Job) -> dict:
 
     def compute():
         ingested = store.get("ingest", ingest_key, Ingested)
-        body = body_model(job.body_model.name, job.body_model.model_dir)
+        body = body_model(job.body_model)
         try:
             pre = ingested.sidecar.get("precomputed", {})
             return reconstruct_human(ingested.local_path, body, cfg, intrinsics=sidecar_intrinsics(ingested.sidecar),
@@ -244,7 +248,7 @@ def step_object(record: dict, job: Job) -> dict:
     def compute():
         ingested = store.get("ingest", ingest_key, Ingested)
         human = store.get("human", human_key, HumanResult)
-        body = body_model(job.body_model.name, job.body_model.model_dir)
+        body = body_model(job.body_model)
         return reconstruct_object(ingested.local_path, human, body, ingested.sidecar, cfg)
 
     result = _run(record, "object", job, key, ObjectResult, compute)
@@ -277,7 +281,7 @@ def step_kinematic(record: dict, job: Job) -> dict:
             ingested = store.get("ingest", record["ingest_key"], Ingested)
             human = store.get("human", human_key, HumanResult)
             obj = store.get("object", object_key, ObjectResult)
-            body = body_model(job.body_model.name, job.body_model.model_dir)
+            body = body_model(job.body_model)
             traj = assemble_kinematic(human, obj, body)
             mesh = obj.mesh
             obj_doc = ingested.sidecar.get("object", {})
@@ -312,7 +316,7 @@ def step_physics(record: dict, job: Job) -> dict:
 
     def compute():
         seq = store.get(source_stage, source_key, Sequence)
-        body = body_model(job.body_model.name, job.body_model.model_dir)
+        body = body_model(job.body_model)
         ckpt = job.work_path / "physics-checkpoints" / key  # an interrupted training resumes here
         return project([seq], body, cfg, device=cfg.sim.device, checkpoint_dir=ckpt)[0]
 

@@ -12,7 +12,11 @@ def synthesize(item: Ingested, config: SynthConfig, body: BodyModel) -> Sequence
     """Generate the sequence the spec describes. The object is the spec's primitive: a sidecar
     template is validated at ingest but not used, since the motion is planned around the primitive."""
     from hahoi_batch.synth.motion import SynthSpec, generate
+    from hahoi_batch.video import InputError
 
+    if body.name != "anny":  # the motion planner drives Anny's bones
+        raise InputError(f"{item.uri}: synthetic sequences are generated with the 'anny' body model, "
+                         f"not {body.name!r}; convert synthetic specs in a job with body_model.name: anny")
     seq = generate(SynthSpec.from_dict(item.synth), body)
     seq.sequence_id = item.sequence_id
     seq.source_uri = item.uri

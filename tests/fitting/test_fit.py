@@ -3,6 +3,8 @@ by projecting a ground-truth synthetic motion through a known, tilted camera (no
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 import torch
@@ -62,9 +64,9 @@ def _camera(pitch_deg: float, distance: float = 3.5):
     return R, -R @ centre
 
 
-def _keypoints(anny, skeleton, seq, R, t, K, W, H) -> SequenceKeypoints:
-    body = seq.trajectories["kinematic"].body
-    posed = anny.forward(body.shape, body.root_pos, body.joint_rot, with_vertices=True)
+def _keypoints(body_model, skeleton, body, fps, R, t, K, W, H) -> SequenceKeypoints:
+    """Exact detections of ``body`` (shape, root_pos, joint_rot) seen by camera (R, t), K."""
+    posed = body_model.forward(body.shape, body.root_pos, body.joint_rot, with_vertices=True)
     pts = np.einsum("kv,tvd->tkd", skeleton._body_weights, posed.vertices.astype(np.float64))
     T = pts.shape[0]
     cam = pts @ R.T + t
@@ -80,7 +82,7 @@ def _keypoints(anny, skeleton, seq, R, t, K, W, H) -> SequenceKeypoints:
     hl = np.zeros((T, 2, 21, 3), np.float32)
     hl[..., :2] = proj(hands)
     return SequenceKeypoints(
-        width=W, height=H, times=np.arange(T) / seq.fps, present=np.ones(T, bool), pose_score=np.ones(T, np.float32),
+        width=W, height=H, times=np.arange(T) / fps, present=np.ones(T, bool), pose_score=np.ones(T, np.float32),
         detected=np.zeros(T, bool), landmarks=lm, visibility=vis, presence=vis.copy(), world_landmarks=world,
         hand_present=np.ones((T, 2), bool), hand_score=np.ones((T, 2), np.float32), handedness=np.ones((T, 2), np.float32),
         hand_landmarks=hl, hand_world_landmarks=(hands - hands[:, :, :1]).astype(np.float32),
@@ -102,7 +104,7 @@ def test_fit_recovers_motion_and_gravity(anny, motion, obj):
     K = intrinsics_prior(W, H, 60.0)
     R, t = _camera(15.0)
     skeleton = Skeleton(anny)
-    kp = _keypoints(anny, skeleton, seq, R, t, K, W, H)
+    kp = _keypoints(anny, skeleton, seq.trajectories["kinematic"].body, seq.fps, R, t, K, W, H)
     config = HumanConfig()
     fit, frame, body = fit_world(kp, K, seq.fps, anny, config)
     gt = seq.trajectories["kinematic"].body
@@ -144,3 +146,50 @@ def test_world_frame_from_a_tilted_floor():
     assert np.linalg.det(frame.rotation) > 0.999
     assert abs(frame.to_world(pelvis[:1])[0, 2] - 0.95) < 1e-6
     assert np.abs(frame.to_world(pelvis[:1])[0, :2]).max() < 1e-6
+
+
+def _squat(body, frames=45, fps=30.0):
+    """A squat of ``body`` (any body model with SMPL-X joint names): (shape, root_pos, joint_rot)."""
+    t = np.arange(frames) / fps
+    idx = body.joint_index
+    aa = np.zeros((frames, len(body.joint_names), 3))
+    bend = 0.5 * (1 - np.cos(2 * np.pi * t / 1.5))
+    for s, sign in (("left", 1.0), ("right", -1.0)):
+        aa[:, idx(f"{s}_hip"), 0] = -1.0 * bend
+        aa[:, idx(f"{s}_knee"), 0] = 1.6 * bend
+        aa[:, idx(f"{s}_ankle"), 0] = -0.6 * bend
+        aa[:, idx(f"{s}_shoulder"), 1] = sign * 0.9
+        aa[:, idx(f"{s}_elbow"), 1] = sign * 0.8 * bend
+    shape = np.zeros(len(body.shape_labels), np.float32)
+    shape[:2] = 0.8, -0.5
+    root = np.zeros((frames, 3))
+    root[:, 2] = -body.rest(shape).vertices[:, 2].min() - 0.25 * bend
+    return shape, root, rot.from_axis_angle(aa)
+
+
+def test_fit_of_an_smplx_body(smplx_body):
+    """The same fit with SMPL-X (a synthetic model file in the official layout): exact keypoints of a
+    squat, camera pitched 15 degrees down. The fitter reads the landmarks and joint roles from the
+    model's ``fit_rig``; nothing in it is Anny-specific."""
+    body = smplx_body
+    shape, root, joint_rot = _squat(body)
+    posed = body.forward(shape, root, joint_rot, with_vertices=True)
+    rig = body.fit_rig()
+    W, H = 640, 480
+    K = intrinsics_prior(W, H, 60.0)
+    R, t = _camera(15.0)
+    skeleton = Skeleton(body)
+    assert np.allclose(skeleton._body_weights, rig.landmark_weights)
+    truth = SimpleNamespace(shape=shape, root_pos=root, joint_rot=joint_rot)
+    kp = _keypoints(body, skeleton, truth, 30.0, R, t, K, W, H)
+    fit, frame, track = fit_world(kp, K, 30.0, body, HumanConfig())
+    assert np.nanmedian(fit.reproj_px) < 0.005 * H
+    main = [body.joint_index(n) for n in ("pelvis", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle",
+                                          "right_ankle", "spine3", "neck", "head", "left_shoulder", "right_shoulder",
+                                          "left_elbow", "right_elbow", "left_wrist", "right_wrist")]
+    m = human_metrics(track.joint_pos[:, main], posed.joints[:, main], 30.0)
+    assert m["pa_mpjpe_mm"] < 30 and m["w_mpjpe_mm"] < 60, m
+    up_true = R @ np.array([0.0, 0.0, 1.0])
+    assert np.degrees(np.arccos(np.clip(frame.rotation[2] @ up_true, -1, 1))) < 3.0
+    verts = body.forward(track.shape, track.root_pos, track.joint_rot, with_vertices=True).vertices
+    assert verts[..., 2].min() > -0.05

@@ -85,7 +85,7 @@ def test_two_d_only_fit_on_exact_keypoints(anny, tmp_path):
     seq = generate(SynthSpec.from_dict({"seed": 5, "motion": "carry", "object": "box", "frames": 30}), anny)
     K = intrinsics_prior(640, 480, 60.0)
     R, t = _camera(10.0)
-    full = _keypoints(anny, Skeleton(anny), seq, R, t, K, 640, 480)
+    full = _keypoints(anny, Skeleton(anny), seq.trajectories["kinematic"].body, seq.fps, R, t, K, 640, 480)
     coco = [BODY_LANDMARKS.index(n) for n in _COCO17]
     feet = [BODY_LANDMARKS.index(n) for n in ("left_foot_index", "left_foot_index", "left_heel",
                                                "right_foot_index", "right_foot_index", "right_heel")]

@@ -109,7 +109,7 @@ def test_fit_follows_precomputed_hands(anny, tmp_path):
     W, H = 640, 480
     K = intrinsics_prior(W, H, 60.0)
     R, t = _camera(15.0)
-    exact = _keypoints(anny, Skeleton(anny), seq, R, t, K, W, H)
+    exact = _keypoints(anny, Skeleton(anny), seq.trajectories["kinematic"].body, seq.fps, R, t, K, W, H)
     bare = apply_hands(exact, load_hamer_hands(_write(tmp_path / "one.json", [{"frame_index": 0, "hands": [_hand(True)]}]), 20, W, H))
     bare.hand_present[:] = False  # no hands at all (the one written above only makes a valid file)
     frames = []

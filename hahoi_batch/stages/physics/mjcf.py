@@ -140,8 +140,63 @@ def _anny_skeleton() -> tuple[LinkDef, ...]:
     return tuple(links)
 
 
-SKELETONS: dict[str, tuple[LinkDef, ...]] = {"anny": _anny_skeleton()}
+def _smpl_skeleton() -> tuple[LinkDef, ...]:
+    """The same reduced skeleton on SMPL-X / SMPL-H joint names (``smplx.joint_names``).
+
+    An SMPL joint's rotation moves the segment below it, as an Anny bone does, so each link
+    follows the joint at its origin: the shin follows ``left_knee``, the toes ``left_foot``;
+    ``spine2`` folds into the spine link, jaw and eyes into the head.
+    """
+    L = LinkDef
+    sides = {"L": "left", "R": "right"}
+    links = [L("pelvis", "pelvis", None, "free", "box", True)]
+    for s, side in sides.items():
+        links += [
+            L(f"{s}_thigh", f"{side}_hip", "pelvis", "xyz", "capsule", True, ((-150, 50), (-70, 70), (-70, 70))),
+            L(f"{s}_shin", f"{side}_knee", f"{s}_thigh", "xyz", "capsule", True, ((-10, 165), (-30, 30), (-60, 60))),
+            L(f"{s}_foot", f"{side}_ankle", f"{s}_shin", "xyz", "box", True, ((-60, 60), (-45, 45), (-45, 45))),
+            L(f"{s}_toes", f"{side}_foot", f"{s}_foot", "hinge", "box", True, ((-60, 45),), axis="toe", gain=0.1),
+        ]
+    links += [
+        L("spine", "spine1", "pelvis", "xyz", "box", True, ((-60, 90), (-60, 60), (-60, 60))),
+        L("chest", "spine3", "spine", "xyz", "box", True, ((-60, 90), (-60, 60), (-60, 60))),
+        L("neck", "neck", "chest", "xyz", "capsule", False, ((-60, 80), (-60, 60), (-80, 80))),
+        L("head", "head", "neck", "xyz", "capsule", False, ((-60, 80), (-60, 60), (-80, 80))),
+    ]
+    for s, side in sides.items():
+        links += [
+            L(f"{s}_clavicle", f"{side}_collar", "chest", "xyz", "capsule", False, ((-45, 45), (-45, 45), (-45, 45))),
+            L(f"{s}_upper_arm", f"{side}_shoulder", f"{s}_clavicle", "xyz", "capsule", False, ((-180, 180), (-100, 100), (-180, 180))),
+            L(f"{s}_forearm", f"{side}_elbow", f"{s}_upper_arm", "xyz", "capsule", False, ((-170, 40), (-100, 100), (-130, 130))),
+            L(f"{s}_hand", f"{side}_wrist", f"{s}_forearm", "xyz", "box_pca", False, ((-100, 100), (-100, 100), (-130, 130))),
+            L(f"{s}_thumb1", f"{side}_thumb1", f"{s}_hand", "xyz", "capsule", False, ((-70, 70), (-70, 70), (-70, 70))),
+            L(f"{s}_thumb2", f"{side}_thumb2", f"{s}_thumb1", "hinge", "capsule", False, ((-30, 90),), axis="thumb"),
+            L(f"{s}_thumb3", f"{side}_thumb3", f"{s}_thumb2", "hinge", "capsule", False, ((-30, 90),), axis="thumb"),
+        ]
+        for k in (1, 2, 3):
+            links.append(L(f"{s}_fingers{k}", f"{side}_middle{k}", f"{s}_hand" if k == 1 else f"{s}_fingers{k - 1}",
+                           "hinge", "box_pca", False, ((-30, 100),), axis="finger",
+                           members=tuple(f"{side}_{f}{k}" for f in ("index", "middle", "ring", "pinky"))))
+    return tuple(links)
+
+
+SKELETONS: dict[str, tuple[LinkDef, ...]] = {"anny": _anny_skeleton(), "smplx": _smpl_skeleton(), "smplh": _smpl_skeleton()}
 """Reduced skeleton per body model (``BodyModel.name``)."""
+
+
+
+def _anny_fingers(side: str) -> list[tuple[str, str, str]]:
+    return [tuple(f"finger{f}-{k}.{side}" for k in (1, 2, 3)) for f in range(1, 6)]
+
+
+def _smpl_fingers(side: str) -> list[tuple[str, str, str]]:
+    prefix = {"L": "left", "R": "right"}[side]
+    return [tuple(f"{prefix}_{f}{k}" for k in (1, 2, 3)) for f in ("thumb", "index", "middle", "ring", "pinky")]
+
+
+FINGER_CHAINS = {"anny": _anny_fingers, "smplx": _smpl_fingers, "smplh": _smpl_fingers}
+"""Per body model: side ("L" / "R") -> five (base, middle, tip) phalanx joint names, thumb to
+pinky (the hinge axes come from their rest positions)."""
 
 _HAND_LINK_SUFFIXES = ("hand", "thumb1", "thumb2", "thumb3", "fingers1", "fingers2", "fingers3")
 
@@ -357,30 +412,31 @@ def _mass_properties(
 # --- building --------------------------------------------------------------------------------
 
 
-def _hand_axes(joints: np.ndarray, index: dict[str, int], side: str) -> tuple[np.ndarray, np.ndarray]:
+def _hand_axes(joints: np.ndarray, index: dict[str, int], chains) -> tuple[np.ndarray, np.ndarray]:
     """Flexion axes (positive = curl toward the palm) of the grouped fingers and of the thumb of one
-    hand, in the (world-aligned) rest frame."""
-    j = lambda name: joints[index[f"{name}.{side}"]]  # noqa: E731
-    d = j("finger3-3") - j("finger3-1")
+    hand, in the (world-aligned) rest frame. chains: five (base, middle, tip) joint names, thumb
+    to pinky."""
+    p = [[joints[index[name]] for name in chain] for chain in chains]  # p[finger][phalanx]
+    d = p[2][2] - p[2][0]
     d /= np.linalg.norm(d)
-    line = j("finger5-1") - j("finger2-1")
+    line = p[4][0] - p[1][0]
     line -= d * (line @ d)
     line /= np.linalg.norm(line)
     normal = np.cross(d, line)
     # The palm is on the side the fingers curl toward in the rest pose (fallback: the thumb's side).
     bend = np.zeros(3)
-    for f in (2, 3, 4, 5):
-        p = [j(f"finger{f}-{k}") for k in (1, 2, 3)]
-        bend += (p[2] - p[1]) / np.linalg.norm(p[2] - p[1]) - (p[1] - p[0]) / np.linalg.norm(p[1] - p[0])
+    for f in (1, 2, 3, 4):
+        a, b, c = p[f]
+        bend += (c - b) / np.linalg.norm(c - b) - (b - a) / np.linalg.norm(b - a)
     side_score = bend @ normal
     if abs(side_score) < 1e-4:
-        side_score = (j("finger1-3") - j("finger3-1")) @ normal
+        side_score = (p[0][2] - p[2][0]) @ normal
     palm = normal if side_score > 0 else -normal
     finger_axis = np.cross(d, palm)
     # Thumb: curls toward the palm centre (between the index and little knuckles, palm side).
-    dt = j("finger1-3") - j("finger1-2")
+    dt = p[0][2] - p[0][1]
     dt /= np.linalg.norm(dt)
-    toward = 0.5 * (j("finger2-1") + j("finger5-1")) + 0.02 * palm - j("finger1-2")
+    toward = 0.5 * (p[1][0] + p[4][0]) + 0.02 * palm - p[0][1]
     toward -= dt * (toward @ dt)
     toward /= np.linalg.norm(toward)
     thumb_axis = np.cross(dt, toward)
@@ -487,7 +543,7 @@ def build_humanoid_mjcf(
     height = float(tops.max() + root_height)
 
     # Joints: dofs, axes, limits, gains.
-    axes_by_side = {s: _hand_axes(joints, index, s) for s in ("L", "R")}
+    axes_by_side = {s: _hand_axes(joints, index, FINGER_CHAINS[body.name](s)) for s in ("L", "R")}
     dof_names: list[str] = []
     dof_link: list[int] = []
     lower: list[float] = []

@@ -157,7 +157,28 @@ def test_euler_helpers_invert_each_other():
 
 def test_unknown_body_model_is_refused(anny):
     class Other:
-        name = "smplx"
+        name = "mano"
 
     with pytest.raises(ValueError, match="no reduced humanoid skeleton"):
         M.build_humanoid_mjcf(Other(), np.zeros(10))
+
+
+def test_smplx_humanoid_has_the_same_topology(humanoids, smplx_body):
+    """SMPL-X maps onto the same 33 links and 72 hinges (so its worlds batch like Anny's), with a
+    plausible adult's mass, and the link kinematics agree with the body model."""
+    xml, spec = M.build_humanoid_mjcf(smplx_body, smplx_body.default_shape())
+    _, anny_spec = humanoids["default"]
+    assert spec.link_names == anny_spec.link_names and spec.dof_names == anny_spec.dof_names
+    assert np.array_equal(spec.link_parent, anny_spec.link_parent)
+    m = mujoco.MjModel.from_xml_string(xml)
+    assert _topology(m)[:5] == _topology(mujoco.MjModel.from_xml_string(humanoids["default"][0]))[:5]
+    assert 40.0 < spec.total_mass < 90.0 and 1.5 < spec.height < 1.95
+    q = _random_qpos(spec, np.random.default_rng(4))
+    track = M.qpos_to_body_track(spec, q, smplx_body)
+    d = mujoco.MjData(m)
+    posed = smplx_body.forward(spec.shape, q[:, :3], track.joint_rot)
+    for t in range(len(q)):
+        d.qpos[:] = np.concatenate([q[t, :3], q[t, [6, 3, 4, 5]], q[t, 7:]])
+        mujoco.mj_kinematics(m, d)
+        np.testing.assert_allclose(d.xpos[1:], posed.joints[t, spec.link_bone], atol=1e-4)
+    np.testing.assert_allclose(M.reference_to_qpos(spec, track), q, atol=1e-5)
