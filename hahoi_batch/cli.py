@@ -277,6 +277,7 @@ def _cmd_human(args) -> int:
     intrinsics = args.intrinsics or sidecar_intrinsics(doc)
     keypoints = args.keypoints or doc.get("precomputed", {}).get("keypoints")
     hands = args.hands or doc.get("precomputed", {}).get("mano")
+    params = args.smplx_params or doc.get("precomputed", {}).get("smplx_params")
     config = HumanConfig()
     if args.no_hands:
         config = config.model_copy(update={"keypoints": config.keypoints.model_copy(update={"hands": False})})
@@ -284,8 +285,8 @@ def _cmd_human(args) -> int:
     log = (lambda line: print(line, file=sys.stderr)) if args.verbose else None
     try:
         result = reconstruct_human(video, _body(args.body_model, args.body_model_dir, args.body_gender), config, intrinsics=intrinsics, keypoints_file=keypoints,
-                                   hands_file=hands, log=log)
-    except ModelsMissing as e:
+                                   hands_file=hands, params_file=params, log=log)
+    except (ModelsMissing, InputError) as e:
         raise UsageError(str(e)) from e
     npz.save(out, result)
     print(json.dumps({"video": str(video), "out": str(out), "frames": len(result.times), **result.qc,
@@ -398,6 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_body_args(hu, choose=True)
     hu.add_argument("video", help="video file")
     hu.add_argument("--out", help="output .npz (default: ./VIDEO_STEM.human.npz)")
+    hu.add_argument("--smplx-params", help="precomputed world-grounded SMPL-X parameters (GVHMR hmr4d_results.pt or .npz; default: the sidecar's precomputed.smplx_params): the body is taken from them, nothing is fitted (needs --body-model smplx)")
     hu.add_argument("--sidecar", help="sidecar JSON (default: VIDEO.json, when present) for the intrinsics")
     hu.add_argument("--intrinsics", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"), help="pinhole intrinsics [px] of the upright frame (default: sidecar, else a 55-degree field of view)")
     hu.add_argument("--keypoints", help="precomputed COCO-WholeBody keypoints JSON (default: the sidecar's precomputed.keypoints; else the embedded MediaPipe models)")

@@ -309,6 +309,33 @@ class SmplxBody:
                       frozen=np.array(frozen, dtype=np.int64), shape_low=np.full(P, -5.0),
                       shape_high=np.full(P, 5.0), shape_step=0.5)
 
+    def from_smpl_params(self, betas: np.ndarray, global_orient: np.ndarray, transl: np.ndarray,
+                         poses: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """SMPL-convention parameters (``smplx``'s forward arguments) -> ``(shape (P,), root_pos
+        (T, 3), joint_rot (T, J, 4))`` of this body, in the parameters' world with its axes
+        relabelled by ``C`` (a y-up world becomes z-up): ``x = C (g (v - J_0) + J_0 + transl)``.
+
+        betas: (B,) padded with zeros or cut to P; global_orient: (T, 3) axis-angle [rad];
+        transl: (T, 3) [m]; poses: joint name -> (T, 3) axis-angle local rotation (joints not
+        named stay at rest)."""
+        P, J = len(self.shape_labels), len(self.joint_names)
+        betas = np.asarray(betas, np.float64).reshape(-1)
+        shape = np.zeros(P)
+        shape[: min(P, len(betas))] = betas[:P]
+        global_orient = np.asarray(global_orient, np.float64)
+        T = len(global_orient)
+        aa = np.zeros((T, J, 3))
+        aa[:, 0] = global_orient
+        for name, value in poses.items():
+            aa[:, self.joint_index(name)] = value
+        local = C @ rot.to_matrix(rot.from_axis_angle(aa)) @ C.T
+        root = (self._entry(shape)["j0"] + np.asarray(transl, np.float64)) @ C.T
+        return shape.astype(np.float32), root, rot.from_matrix(local)
+
+    def smpl_pelvis(self, shape: np.ndarray) -> np.ndarray:
+        """(3,) rest pelvis joint J_0 of ``shape`` in the model file's own (SMPL) coordinates [m]."""
+        return self._entry(shape)["j0"].copy()
+
     # --- helpers -----------------------------------------------------------------------------
 
     def joint_index(self, name: str) -> int:

@@ -219,7 +219,8 @@ def step_human(record: dict, job: Job) -> dict:
         try:
             pre = ingested.sidecar.get("precomputed", {})
             return reconstruct_human(ingested.local_path, body, cfg, intrinsics=sidecar_intrinsics(ingested.sidecar),
-                                     keypoints_file=pre.get("keypoints"), hands_file=pre.get("mano"))
+                                     keypoints_file=pre.get("keypoints"), hands_file=pre.get("mano"),
+                                     params_file=pre.get("smplx_params"))
         except ModelsMissing as e:
             raise SetupError(str(e)) from e
 

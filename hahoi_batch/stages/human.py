@@ -147,7 +147,7 @@ def fit_world(kp, intrinsics: np.ndarray, fps: float, body_model, config: HumanC
 
 def reconstruct_human(video_path, body_model, config: HumanConfig | None = None, *,
                       intrinsics: np.ndarray | None = None, keypoints_file=None, detector=None, hands_file=None,
-                      log=None) -> HumanResult:
+                      params_file=None, log=None) -> HumanResult:
     """Run the human stage on one video file.
 
     intrinsics: (4,) fx, fy, cx, cy [px] of the upright original frame (sidecar), else the prior.
@@ -155,6 +155,9 @@ def reconstruct_human(video_path, body_model, config: HumanConfig | None = None,
     instead of the embedded detector (2D only: the fit skips its 3D terms).
     hands_file: precomputed HaMeR-style hands (``perception.precomputed_hands``) in place of the
     keypoint source's hands, for the frames and sides they give.
+    params_file: precomputed world-grounded SMPL-X parameters (GVHMR / WHAM style,
+    ``perception.precomputed_body``): the body is taken from them (``human_from_params``), no
+    keypoints are detected and nothing is fitted; needs an SMPL-X / SMPL-H ``body_model``.
     Raises ``video.InputError`` for unreadable videos or keypoint files, ``NoPersonError`` when
     (almost) no frame has a person, ``ModelsMissing`` when the keypoint models are not pulled.
     """
@@ -166,6 +169,12 @@ def reconstruct_human(video_path, body_model, config: HumanConfig | None = None,
     config = config or HumanConfig()
     info = probe(video_path)
     K = np.asarray(intrinsics, np.float64) if intrinsics is not None else intrinsics_prior(info.width, info.height, config.hfov_deg)
+    if params_file is not None:
+        from hahoi_batch.perception.precomputed_body import load_smpl_world_params
+
+        times = np.asarray(info.times, np.float64)
+        params = load_smpl_world_params(params_file, len(times))
+        return human_from_params(params, body_model, K, times, info.width, info.height, config, source=str(params_file))
     motion = CameraMotion(K, config.camera_motion) if config.camera_motion.enabled else None
     hands = None
     if hands_file is not None:  # read first: a bad file fails before minutes of detection
@@ -225,4 +234,83 @@ def reconstruct_human(video_path, body_model, config: HumanConfig | None = None,
     )
 
 
-__all__ = ["HumanConfig", "HumanResult", "intrinsics_prior", "reconstruct_human", "fit_world", "human_qc"]
+def human_from_params(params, body_model, intrinsics: np.ndarray, times: np.ndarray, width: int, height: int,
+                      config: HumanConfig | None = None, source: str = "precomputed") -> HumanResult:
+    """The human stage's result from precomputed world-grounded SMPL parameters
+    (``perception.precomputed_body.SmplWorldParams``) instead of a fit: the body as given, its
+    world re-expressed in ours (ground z = 0 and gravity from the feet in stance, origin under the
+    first pelvis: ``fitting.world.estimate_world``), the camera from the in-camera parameters.
+
+    body_model: an SMPL-X / SMPL-H body (``bodies.smplx_body.SmplxBody``), the model the
+    parameters were estimated with; intrinsics: (4,) or (T, 4) fx, fy, cx, cy [px] (the file's
+    own ``K`` wins when it has one); times: (T,) frame times [s]. Raises ``InputError`` when the
+    body model cannot take SMPL parameters.
+    """
+    from smplx.joint_names import JOINT_NAMES
+
+    from hahoi_batch.bodies.smplx_body import C
+    from hahoi_batch.geometry import rotations as rot
+    from hahoi_batch.video import InputError
+
+    config = config or HumanConfig()
+    if not hasattr(body_model, "from_smpl_params"):
+        raise InputError(f"{source}: SMPL parameters need body_model smplx or smplh, not {body_model.name!r}")
+    T = len(params)
+    poses = {JOINT_NAMES[1 + k]: params.body_pose[:, k] for k in range(21)}
+    if params.hand_pose is not None:  # SMPL-X order: left fingers are joints 25-39, right 40-54
+        for side, first in ((0, 25), (1, 40)):
+            poses.update({JOINT_NAMES[first + k]: params.hand_pose[:, side, k] for k in range(15)})
+    shape, root_p, q = body_model.from_smpl_params(params.betas, params.global_orient, params.transl, poses)
+
+    # Ground and gravity from the feet, as for a fit (the parameters' world may have any axes).
+    rig = body_model.fit_rig()
+    rest = body_model.rest(shape)
+    feet = list(FOOT_POINTS)
+    soles = rig.landmark_weights[feet] @ rest.vertices[:, 2].astype(np.float64) - float(rest.vertices[:, 2].min())
+    points = np.zeros((T, len(rig.landmark_weights), 3))
+    for s in range(0, T, 128):  # the modelled landmarks, from the posed mesh, a chunk at a time
+        verts = body_model.forward(shape, root_p[s:s + 128], q[s:s + 128], with_vertices=True).vertices
+        points[s:s + 128] = np.einsum("kv,tvd->tkd", rig.landmark_weights, verts.astype(np.float64))
+    fps = (T - 1) / (times[-1] - times[0]) if T > 1 and times[-1] > times[0] else 30.0
+    observed = np.ones(T, bool)
+    frame = estimate_world(points, root_p, observed, fps, soles, config.world)
+    Rf = frame.rotation
+    joint_rot = q.copy()
+    joint_rot[:, 0] = rot.multiply(np.broadcast_to(rot.from_matrix(Rf), (T, 4)), q[:, 0])
+    root_pos = frame.to_world(root_p)
+    posed = body_model.forward(shape, root_pos, joint_rot)
+    body = BodyTrack(shape=shape.astype(np.float32), root_pos=root_pos.astype(np.float32),
+                     root_quat=joint_rot[:, 0].astype(np.float32), joint_rot=joint_rot.astype(np.float32),
+                     joint_pos=posed.joints, hand_pos=posed.hand_pos)
+
+    # Camera: x_cam = R_ws x_smpl + t_ws (SMPL rotates about J_0), x_smpl = C^T x_p, x_p = Rf^T x_world + origin.
+    j0 = body_model.smpl_pelvis(shape)
+    Rw = rot.to_matrix(rot.from_axis_angle(params.global_orient))
+    Rc = rot.to_matrix(rot.from_axis_angle(params.cam_orient))
+    R_ws = Rc @ np.swapaxes(Rw, 1, 2)
+    t_ws = j0 + params.cam_transl - np.einsum("tij,tj->ti", R_ws, j0 + params.transl)
+    R = R_ws @ C.T @ Rf.T
+    t = np.einsum("tij,j->ti", R_ws @ C.T, frame.origin) + t_ws
+    K = params.intrinsics if params.intrinsics is not None else np.broadcast_to(np.asarray(intrinsics, np.float64), (T, 4))
+    camera = Camera(intrinsics=np.asarray(K, np.float32), world_to_camera=np.concatenate([R, t[..., None]], axis=2).astype(np.float32),
+                    width=width, height=height)
+
+    world_points = frame.to_world(points)
+    st = frame.stance[1:] & frame.stance[:-1]
+    slide = np.linalg.norm(np.diff(world_points[:, feet, :2], axis=0), axis=-1) * fps
+    lowest = min(float(body_model.forward(shape, root_pos[s:s + 128], joint_rot[s:s + 128], with_vertices=True)
+                       .vertices[..., 2].min()) for s in range(0, T, 128))
+    qc = {
+        "source": "precomputed_smpl",
+        "below_ground_max_m": float(max(0.0, -lowest)),
+        "foot_slide_median_mps": float(np.median(slide[st])) if st.any() else 0.0,
+        "stance_fraction": float(frame.stance.mean()),
+        "present_fraction": 1.0,
+        "up_source": frame.up_source,
+    }
+    return HumanResult(body=body, camera=camera, times=np.asarray(times, np.float64), observed=observed,
+                       stance=frame.stance, qc=qc, timings={"frames": T})
+
+
+__all__ = ["HumanConfig", "HumanResult", "intrinsics_prior", "reconstruct_human", "fit_world", "human_qc",
+           "human_from_params"]
