@@ -91,7 +91,8 @@ def _body(name: str, model_dir: str | None, gender: str = "neutral"):
     try:
         return load_body(name, model_dir, gender)
     except (FileNotFoundError, ValueError) as e:
-        raise UsageError(f"body model {name}: {e}") from e
+        hint = "; give --body-model-dir" if name != "anny" and not model_dir else ""
+        raise UsageError(f"body model {name}: {e}{hint}") from e
 
 
 def _add_body_args(p, choose: bool) -> None:

@@ -41,6 +41,28 @@ def test_real_sample_fit_quality(anny, cache, name):
     assert 0.3 < float(np.median(res.body.root_pos[:, 2])) < 1.2
 
 
+@pytest.mark.slow
+def test_real_sample_with_an_smplx_body(smplx_body, smplx_model_dir, cache, tmp_path, capsys, monkeypatch):
+    """The same stage with SMPL-X (the synthetic model file in SMPL-X's layout), through the
+    ``hahoi-batch human --body-model smplx`` command: the same QC bounds as Anny."""
+    from hahoi_batch.cli import main
+
+    video = sample("dumbbell_squat.mp4")
+    monkeypatch.setenv("HAHOI_MODELS", str(cache))
+    out = tmp_path / "smplx.npz"
+    assert main(["human", str(video), "--out", str(out), "--body-model", "smplx",
+                 "--body-model-dir", str(smplx_model_dir)]) == 0
+    q = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert q["reproj_median_frac"] <= 0.02 and q["below_ground_max_m"] <= 0.06 and q["foot_slide_median_mps"] < 0.05, q
+    res = npz.load(out, HumanResult)
+    assert res.body.joint_rot.shape[1:] == (55, 4) and res.body.shape.shape == (10,)
+    assert 0.3 < float(np.median(res.body.root_pos[:, 2])) < 1.2
+    # no model folder: a usage error naming the option
+    assert main(["human", str(video), "--out", str(out), "--body-model", "smplx"]) == 2
+    err = capsys.readouterr().err
+    assert "needs model_dir" in err and "give --body-model-dir" in err
+
+
 def test_no_person_is_a_clear_failure(anny, cache, tmp_path):
     path = tmp_path / "empty_room.mp4"
     rng = np.random.default_rng(1)
