@@ -3,7 +3,7 @@
 BEHAVE (Bhatnagar et al., CVPR'22) records people handling 20 objects with 4 Kinects; its 30 fps
 release stores, per sequence, SMPL-H fits and 6-DoF object fits. This module reads them into plain
 arrays (``BehaveSequence``), poses the object template, and poses SMPL-H when the user has the
-SMPL-H model files (optional ``smplx`` extra; nothing is ever downloaded).
+SMPL-H model files (``.npz``, read without pickle; nothing is ever downloaded).
 
 Layout read (sequence names like ``Date03_Sub03_boxlong`` = date, subject, object[, action])::
 
@@ -364,61 +364,49 @@ def find_smplh_model(model_dir: str | Path, gender: str) -> Path:
 
 
 class SmplhModel:
-    """SMPL-H through the ``smplx`` package, with BEHAVE's conventions: full 45-D hand poses
-    (no PCA), no hand mean pose added (``flat_hand_mean=True``, as BEHAVE's libsmpl), vertices =
-    LBS + trans."""
+    """SMPL-H with BEHAVE's conventions, through ``bodies.smplx_body.SmplxBody`` (smplx's LBS, the
+    model file read without pickle): full 45-D hand poses (no PCA), no hand mean pose added (as
+    BEHAVE's libsmpl, ``flat_hand_mean=True``), vertices = LBS + trans in BEHAVE's own frame."""
 
     def __init__(self, path: Path, gender: str):
-        try:
-            import smplx
-        except ImportError as e:
-            raise ImportError(
-                "posing SMPL-H needs the optional 'smplx' package: pip install 'hahoi-batch[smplx]'"
-            ) from e
         self.path = Path(path)
-        self._smplx = smplx
+        if self.path.suffix == ".pkl":
+            raise ValueError(f"{self.path}: .pkl model files are not read (unpickling can run code); "
+                             "convert it to .npz (numeric arrays only) or use the .npz release")
         self._gender = gender
-        self._models: dict[int, object] = {}  # num_betas -> smplx.SMPLH
+        self._bodies: dict[int, object] = {}  # num_betas -> SmplxBody
 
     @property
     def faces(self) -> np.ndarray:
         """(F, 3) int32 triangles of the SMPL-H mesh."""
-        model = next(iter(self._models.values())) if self._models else self._model(10)
-        return np.asarray(model.faces, dtype=np.int32)
+        return self._body(10).faces
 
-    def _model(self, num_betas: int):
-        if num_betas not in self._models:
-            # .npz model files are read with numpy; a .pkl is unpickled by smplx: use only model
-            # files from their official source.
-            self._models[num_betas] = self._smplx.SMPLH(
-                model_path=str(self.path),
-                gender=self._gender,
-                ext=self.path.suffix.lstrip("."),
-                use_pca=False,
-                flat_hand_mean=True,
-                num_betas=num_betas,
-            )
-        return self._models[num_betas]
+    def _body(self, num_betas: int):
+        if num_betas not in self._bodies:
+            from hahoi_batch.bodies.smplx_body import SmplxBody
+
+            self._bodies[num_betas] = SmplxBody.load(self.path, kind="smplh", gender=self._gender, num_betas=num_betas)
+        return self._bodies[num_betas]
 
     def vertices(self, poses: np.ndarray, betas: np.ndarray, trans: np.ndarray, batch: int = 256) -> np.ndarray:
         """poses (T, 156), betas (T, B), trans (T, 3) -> vertices (T, 6890, 3) float64 [m]."""
-        import torch
+        from hahoi_batch.bodies.smplx_body import C
 
-        model = self._model(int(betas.shape[1]))
-        out = []
-        with torch.no_grad():
-            for s in range(0, len(poses), batch):
-                p = torch.as_tensor(np.asarray(poses[s : s + batch]), dtype=torch.float32)
-                res = model(
-                    global_orient=p[:, :3],
-                    body_pose=p[:, 3:66],
-                    left_hand_pose=p[:, 66:111],
-                    right_hand_pose=p[:, 111:156],
-                    betas=torch.as_tensor(np.asarray(betas[s : s + batch]), dtype=torch.float32),
-                    transl=torch.as_tensor(np.asarray(trans[s : s + batch]), dtype=torch.float32),
-                )
-                out.append(res.vertices.numpy().astype(np.float64))
-        return np.concatenate(out) if out else np.zeros((0, 6890, 3))
+        poses, betas, trans = (np.asarray(a, np.float64) for a in (poses, betas, trans))
+        body = self._body(int(betas.shape[1]))
+        names = body.joint_names  # pelvis, 21 body joints, 15 left and 15 right finger joints
+        out = np.zeros((len(poses), body.rest(body.default_shape()).vertices.shape[0], 3))
+        for s in range(0, len(poses), batch):
+            sl = slice(s, s + batch)
+            rows, inverse = np.unique(betas[sl], axis=0, return_inverse=True)
+            for k, row in enumerate(rows):  # one shape per call; BEHAVE's betas are per frame
+                f = np.flatnonzero(inverse.reshape(-1) == k) + s
+                joint_aa = poses[f, 3:].reshape(len(f), -1, 3)
+                shape, root, q = body.from_smpl_params(row, poses[f, :3], trans[f],
+                                                       {names[1 + j]: joint_aa[:, j] for j in range(joint_aa.shape[1])})
+                v = body.forward(shape, root, q, with_vertices=True).vertices.astype(np.float64)
+                out[f] = v @ C  # back to the file's (BEHAVE's) axes: x_smpl = C^T x
+        return out
 
 
 def load_smplh(model_dir: str | Path, gender: str) -> SmplhModel:

@@ -157,14 +157,28 @@ def test_smplh_model_files_are_found_in_known_layouts(tmp_path):
     assert behave.find_smplh_model(tmp_path, "male") == tmp_path / "SMPLH_male.pkl"
 
 
-def test_posing_smplh_without_smplx_names_the_extra(tmp_path):
-    pytest.importorskip("torch")
-    try:
-        import smplx  # noqa: F401
+def test_posing_smplh_matches_smplx_and_refuses_pickles(tmp_path):
+    """BEHAVE's SMPL-H posing (our SmplxBody, no pickle) gives smplx.SMPLH's vertices, on a
+    synthetic model file in SMPL-H's layout; a .pkl model is refused."""
+    import smplx
+    import torch
 
-        pytest.skip("smplx is installed")
-    except ImportError:
-        pass
-    (tmp_path / "SMPLH_MALE.npz").write_bytes(b"")
-    with pytest.raises(ImportError, match=r"hahoi-batch\[smplx\]"):
-        behave.load_smplh(tmp_path, "male")
+    from hahoi_batch.synth.smplx_model import write_smplx_model
+
+    path = write_smplx_model(tmp_path / "SMPLH_MALE.npz", kind="smplh", gender="male")
+    rng = np.random.default_rng(0)
+    T = 5
+    poses, trans = rng.normal(0, 0.3, (T, 156)), rng.normal(0, 0.5, (T, 3))
+    betas = np.tile(rng.normal(0, 1.0, 10), (T, 1))
+    betas[3:] += 0.5  # two shapes in one call
+    ours = behave.load_smplh(tmp_path, "male").vertices(poses, betas, trans)
+    ref = smplx.SMPLH(model_path=str(path), ext="npz", use_pca=False, flat_hand_mean=True, num_betas=10)
+    t = lambda a: torch.tensor(a, dtype=torch.float32)  # noqa: E731
+    with torch.no_grad():
+        v = ref(global_orient=t(poses[:, :3]), body_pose=t(poses[:, 3:66]), left_hand_pose=t(poses[:, 66:111]),
+                right_hand_pose=t(poses[:, 111:]), betas=t(betas), transl=t(trans)).vertices.numpy()
+    assert np.abs(ours - v).max() < 1e-4
+    (tmp_path / "pkl").mkdir()
+    (tmp_path / "pkl" / "SMPLH_male.pkl").write_bytes(b"\x80\x04")
+    with pytest.raises(ValueError, match="pkl model files are not read"):
+        behave.load_smplh(tmp_path / "pkl", "male")
