@@ -248,7 +248,8 @@ def bench_object(args) -> dict:
 
     body = load_body("anny")
     W, H = (int(v) for v in args.size.split("x"))
-    result = {"bench": "object", "size": args.size, "rows": []}
+    config = ObjectConfig.model_validate(json.loads(args.config) if args.config else {})
+    result = {"bench": "object", "size": args.size, "config": args.config, "rows": []}
     with tempfile.TemporaryDirectory() as tmp:
         for camera in args.cameras:
             for k, (motion, obj) in enumerate(m.split("/") for m in args.motions):
@@ -270,7 +271,7 @@ def bench_object(args) -> dict:
                         sc["object"].pop("template")
                         sc["object"].pop("template_unit", None)
                     t0 = time.perf_counter()
-                    res = reconstruct_object(r.video, human, body, sc, ObjectConfig(), keep_masks=True)
+                    res = reconstruct_object(r.video, human, body, sc, config, keep_masks=True)
                     wall = time.perf_counter() - t0
                     pts = sample_surface(res.mesh.vertices, res.mesh.faces, 500, seed=0)
                     pw = rot.rotate(res.track.quat[:, None].astype(np.float64), pts[None]) + res.track.pos[:, None]
@@ -785,6 +786,7 @@ def main() -> None:
     ob.add_argument("--motions", nargs="+", default=["lift/box", "carry/box", "push/box", "lift/cylinder"], help="synthetic motion/object pairs")
     ob.add_argument("--cameras", nargs="+", default=["static", "handheld"], help="synthetic camera kinds")
     ob.add_argument("--modes", nargs="+", default=["template", "exact-masks", "primitive"], help="template (default masks), exact-masks, primitive")
+    ob.add_argument("--config", help="ObjectConfig overrides as JSON, e.g. '{\"tracker\": {\"render_size\": 128}}'")
     hf = sub.add_parser("human-fit", help="issue #6: the fit of a long keypoint sequence (GPU machine: --device cuda)")
     hf.add_argument("--inputs", required=True, help="keypoints .npz: read it or, with --prepare-only, write it")
     hf.add_argument("--prepare-only", action="store_true", help="detect keypoints of --video (needs the models) into --inputs")
