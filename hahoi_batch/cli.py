@@ -132,9 +132,14 @@ def _cmd_export(args) -> int:
 
 
 def _cmd_evaluate(args) -> int:
+    from hahoi_batch.dataset import open_dataset
     from hahoi_batch.evaluate import main_evaluate
 
-    return main_evaluate(args.pred, args.gt, protocol=args.protocol, window=args.window, as_json=args.json, kind=args.kind)
+    body = None
+    if args.body_model_dir:  # SMPL-X / SMPL-H datasets: the model files are the user's
+        body = _body(open_dataset(args.gt).body_model["name"], args.body_model_dir, args.body_gender)
+    return main_evaluate(args.pred, args.gt, protocol=args.protocol, window=args.window, as_json=args.json,
+                         kind=args.kind, body=body)
 
 
 def _cmd_synth(args) -> int:
@@ -375,6 +380,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--window", type=int, default=300, help="frames per alignment window (protocol window)")
     ev.add_argument("--kind", choices=["kinematic", "physics"], default="kinematic", help="predicted trajectory kind")
     ev.add_argument("--json", action="store_true")
+    _add_body_args(ev, choose=False)
     ev.set_defaults(func=_cmd_evaluate)
 
     sy = sub.add_parser("synth", help="render a synthetic video benchmark (Anny + object videos, masks, depth, cameras) with its ground-truth dataset")

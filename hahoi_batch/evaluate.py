@@ -458,9 +458,11 @@ def main_evaluate(
     window: int = DEFAULT_WINDOW,
     as_json: bool = False,
     kind: str = "kinematic",
+    body=None,
 ) -> int:
     """CLI body: print the table (or JSON) of ``evaluate_datasets(pred_path, gt_path)``; ``kind``
-    is the predicted trajectory kind scored against the ground truth's kinematic one.
+    is the predicted trajectory kind scored against the ground truth's kinematic one; ``body``
+    the body model (default: the datasets' own, loaded by name).
 
     Exit codes: 0 all ground-truth sequences scored; 1 some missing or not scored (or none
     matched); 2 usage error (a path is not a hahoi dataset, bad protocol or window).
@@ -475,7 +477,7 @@ def main_evaluate(
         print(f"error: {e}", file=sys.stderr)
         return 2
     try:
-        result = evaluate_datasets(pred_ds, gt_ds, kind=kind, protocol=protocol, window=window)
+        result = evaluate_datasets(pred_ds, gt_ds, kind=kind, protocol=protocol, window=window, body=body)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
