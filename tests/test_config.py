@@ -68,7 +68,7 @@ def test_bad_job_files(tmp_path, text, message):
 
 
 def test_body_model_dir_is_resolved_and_loaded(tmp_path, smplx_model_dir):
-    job = load_job(_job(tmp_path, f"corpus: {{inputs: [corpus]}}\noutput: out\nbody_model: {{name: smplx, model_dir: models}}\n"))
+    job = load_job(_job(tmp_path, "corpus: {inputs: [corpus]}\noutput: out\nbody_model: {name: smplx, model_dir: models}\n"))
     assert job.body_model.model_dir == str(tmp_path / "models")  # against the job file's directory
     from hahoi_batch.runner.pipeline import SetupError, body_model
 

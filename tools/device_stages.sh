@@ -40,6 +40,7 @@
 # Tracker only, the new tree against an older one side by side (.relay9/old/hahoi_batch: git archive <commit> hahoi_batch
 # | tar x -C .relay9/old), after calls 1 and 2: carry [".relay3", ".relay4", ".relay5", ".relay9"]
 #   command: OLD_TREE=.relay9/old TRACK_TIMEOUT=120 bash tools/device_stages.sh track-only
+#   (add TRACK_CONFIG='{"tracker": {"render_size": 64}}' to time the new tree with other settings as well)
 # Fit only, in one call (when device time is short): Anny falls back to torch LBS skinning without warp, and the
 # fit needs neither trimesh nor warp, so .relay8 (pydantic, pydantic-core, annotated-types, typing-inspection
 # wheels, copied from .relay1-3) replaces .relay1-3:
@@ -103,14 +104,17 @@ fi
 
 # 4. issue #7: tracker frames/s at 640x480 on cuda:0 (10 untimed frames first: Warp kernel compilation);
 #    with OLD_TREE (a folder holding an older hahoi_batch/), that tree's tracker too, alternating, for a ratio
+#    with TRACK_CONFIG (ObjectConfig overrides as JSON), the new tree once more with them (label "cfg")
 for run in 1 2; do
-  for tree in "" ${OLD_TREE:-}; do
-    [ -n "$tree" ] && label=old || label=new
+  for label in new ${TRACK_CONFIG:+cfg} ${OLD_TREE:+old}; do
+    tree=; config=()
+    [ "$label" = old ] && tree=$OLD_TREE
+    [ "$label" = cfg ] && config=(--config "$TRACK_CONFIG")
     PYTHONPATH=${tree:+$PWD/$tree:}$PYTHONPATH timeout "${TRACK_TIMEOUT:-200}" python3 tools/bench.py object-track --inputs .relay5/object \
-        --device "${TRACK_DEVICE:-cuda:0}" --warmup 10 2>&1 | grep -v -e '^Module ' | tee "$OUT/object_track_${label}_$run.log" | tail -1
+        --device "${TRACK_DEVICE:-cuda:0}" --warmup 10 "${config[@]}" 2>&1 | grep -v -e '^Module ' | tee "$OUT/object_track_${label}_$run.log" | tail -1
     echo "object-track $label run $run exit ${PIPESTATUS[0]}"
   done
-  [ -z "${OLD_TREE:-}" ] && break
+  [ -z "${OLD_TREE:-}${TRACK_CONFIG:-}" ] && break
 done
 
 # 5. (optional) the same fit on this machine's CPU cores, for comparison

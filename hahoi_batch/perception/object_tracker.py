@@ -14,8 +14,9 @@ Per frame:
 1. **refine**: rounds of sampling-based local search from the previous pose (and its constant
    velocity prediction). Each round renders ``hypotheses`` perturbed poses in one batched Warp
    launch (``geometry.render.render_silhouettes``: one BVH, rays moved into each hypothesis's
-   object frame) in a square crop around the object, resampled to ``render_size`` pixels, scores
-   them and keeps the best; the spread shrinks every round.
+   object frame) in a square crop around the object, at the image's own resolution (between
+   ``render_min`` and ``render_size`` pixels a side), scores them and keeps the best; the spread
+   shrinks every round.
 2. **health** ``h = a_depth * h_depth + a_mask * h_mask`` (weights renormalised over the cues
    present: without a depth map h = h_mask). ``h_mask`` is the IoU of the rendered and observed
    masks over the pixels that are neither occluded nor outside the image; ``h_depth`` is
@@ -42,7 +43,7 @@ centimetre, and the last pose carried along by the hand is one more starting hyp
 Silhouettes pin a held object across the viewing ray; the grasp pins it along the ray, where a
 mask a few pixels too small would otherwise push it away frame after frame.
 
-Shapes: B hypotheses, crops (B, S, S) with S = ``render_size``; V mesh vertices.
+Shapes: B hypotheses, crops (B, S, S) with S between ``render_min`` and ``render_size``; V mesh vertices.
 """
 
 from __future__ import annotations
@@ -82,7 +83,8 @@ class TrackerConfig(Strict):
     sigma_trans: float = Field(0.03, gt=0, description="Initial translation spread [m] (doubled along the viewing ray).")
     sigma_rot_deg: float = Field(8.0, gt=0, description="Initial rotation spread [deg].")
     shrink: float = Field(0.55, gt=0, le=1, description="Spread factor per round.")
-    render_size: int = Field(64, ge=16, description="Side [px] of the square crop hypotheses are rendered and compared in.")
+    render_size: int = Field(96, ge=16, description="Largest side [px] of the square crop hypotheses are rendered and compared in.")
+    render_min: int = Field(64, ge=16, description="Smallest crop side [px]: the crop is rendered at the image's own resolution between the two (rounded up to 8 px), so a large object keeps the pixels that fix its depth and a small one is not upsampled.")
     register_yaws: int = Field(24, ge=1, description="Yaw steps per up-axis in the global search.")
     register_keep: int = Field(8, ge=1, description="Best global hypotheses refined further.")
     min_mask_px: int = Field(30, ge=1, description="A mask smaller than this is no observation (object hidden).")
@@ -337,7 +339,8 @@ class ObjectTracker:
         y = np.clip(np.concatenate(ys), -H, 2 * H)
         side = max(x.max() - x.min(), y.max() - y.min()) * 1.25 + 8.0
         x0, y0 = (x.max() + x.min() - side) / 2, (y.max() + y.min() - side) / 2
-        S = self.config.render_size
+        c = self.config
+        S = int(np.clip(8 * np.ceil(side / 8), min(c.render_min, c.render_size), c.render_size))
         k = S / side
         A = np.array([[k, 0, -x0 * k], [0, k, -y0 * k]], np.float64)
         m = cv2.warpAffine(mask.astype(np.float32), A, (S, S), flags=cv2.INTER_AREA if k < 1 else cv2.INTER_LINEAR) > 0.5
@@ -363,7 +366,7 @@ class ObjectTracker:
         from hahoi_batch.geometry.render import render_silhouettes, silhouette_overlap
 
         Kc, m, inside, occ, d = obs.intrinsics, obs.mask, obs.inside, obs.occluder, obs.depth
-        S = self.config.render_size
+        S = m.shape[0]
         c = self.config
         with_depth = d is not None and c.a_depth > 0
         # on a GPU without a depth cue only the pixel counts leave the device; on the CPU numpy's
@@ -593,7 +596,7 @@ class ObjectTracker:
         their rendering and the observed depth map where both cover (unchanged where none do)."""
         from hahoi_batch.geometry.render import render_silhouettes
 
-        S = self.config.render_size
+        S = obs.mask.shape[0]
         r = render_silhouettes(self.scene, obs.intrinsics, E.astype(np.float32), S, S, poses.astype(np.float32))
         self._rendered += len(poses)
         return shifted_along_rays(poses, depth_gaps(r["depth"], r["silhouette"], obs.mask & obs.inside, obs.depth, 10), E)
