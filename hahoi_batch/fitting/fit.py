@@ -1,6 +1,6 @@
 """Temporal body-model fit to detected keypoints, batched in torch over the whole sequence.
 
-One shape per sequence, per-frame pose (65 joints: body, neck, head, hands), root rotation and
+One shape per sequence, per-frame pose (the body model's free joints: 65 of Anny, 51 of SMPL-X), root rotation and
 translation, in the camera frame (x right, y down, z forward). The objective (weights in
 ``FitConfig``):
 
