@@ -292,7 +292,7 @@ def _cmd_human(args) -> int:
     try:
         result = reconstruct_human(video, _body(args.body_model, args.body_model_dir, args.body_gender), config, intrinsics=intrinsics, keypoints_file=keypoints,
                                    hands_file=hands, params_file=params, log=log)
-    except (ModelsMissing, InputError) as e:
+    except ModelsMissing as e:
         raise UsageError(str(e)) from e
     npz.save(out, result)
     print(json.dumps({"video": str(video), "out": str(out), "frames": len(result.times), **result.qc,

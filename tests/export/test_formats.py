@@ -73,6 +73,9 @@ class ChainBody:
     def part_of_joint(self) -> np.ndarray:
         return np.array([0, 0, 0, -1, 1])  # the arm belongs to no contact part
 
+    def fit_rig(self):
+        raise NotImplementedError("a test body for the writers: not fitted to keypoints")
+
 
 ROOT_VEL = np.array([0.5, -0.25, 0.1])  # m/s, constant
 ARM_RATE = 1.5  # rad/s about the arm's local y axis

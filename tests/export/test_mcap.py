@@ -80,6 +80,9 @@ class ChainBody:
     def part_of_joint(self) -> np.ndarray:
         return np.array([1, 1, 1, -1, 0])
 
+    def fit_rig(self):
+        raise NotImplementedError("a test body for the writers: not fitted to keypoints")
+
 
 def box_mesh(size=0.3) -> ObjectMesh:
     corners = (

@@ -136,6 +136,9 @@ class TreeBody:
     def part_of_joint(self) -> np.ndarray:
         return np.zeros(len(self.parents), np.int64)
 
+    def fit_rig(self):
+        raise NotImplementedError("a test body for the writers: not fitted to keypoints")
+
 
 # --- a small real sequence ------------------------------------------------------------------
 
