@@ -8,4 +8,6 @@ args=(-q -ra --timeout=1200)
 [[ "${HAHOI_FAST:-0}" == 1 ]] && args+=(-m "not slow")
 workers="${HAHOI_TEST_WORKERS:-0}"
 [[ "$workers" -gt 0 ]] && args+=(-n "$workers" --dist loadfile)
+# the versions this run resolved (results of the learning and tracking tests depend on them)
+python -m pip list 2>/dev/null | grep -iE "^(numpy|torch|warp-lang|newton|mujoco|mujoco-warp|opencv-python-headless|scipy|anny|smplx) " | tr -s ' ' | paste -sd ';' >&2
 python -m pytest "${args[@]}" "$@"
