@@ -70,12 +70,13 @@ def _read(path: Path) -> dict[str, np.ndarray]:
             raise InputError(f"{path}: not a readable tensor file ({type(e).__name__}: {e})") from None
         if not isinstance(doc, dict) or "smpl_params_global" not in doc:
             raise InputError(f"{path}: expected GVHMR's results (a dict with 'smpl_params_global')")
+        as_np = lambda v: np.asarray(v.detach().cpu().numpy() if torch.is_tensor(v) else v, np.float64)  # noqa: E731
         flat = {}
         for group, prefix in (("smpl_params_global", ""), ("smpl_params_incam", "incam_")):
             for k, v in (doc.get(group) or {}).items():
-                flat[prefix + k] = np.asarray(v.detach().cpu().numpy() if hasattr(v, "detach") else v, np.float64)
+                flat[prefix + k] = as_np(v)
         if "K_fullimg" in doc:
-            flat["K"] = np.asarray(doc["K_fullimg"].cpu().numpy() if hasattr(doc["K_fullimg"], "cpu") else doc["K_fullimg"], np.float64)
+            flat["K"] = as_np(doc["K_fullimg"])
         return flat
     if path.suffix == ".npz":
         try:

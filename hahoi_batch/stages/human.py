@@ -278,10 +278,15 @@ def human_from_params(params, body_model, intrinsics: np.ndarray, times: np.ndar
     joint_rot = q.copy()
     joint_rot[:, 0] = rot.multiply(np.broadcast_to(rot.from_matrix(Rf), (T, 4)), q[:, 0])
     root_pos = frame.to_world(root_p)
-    posed = body_model.forward(shape, root_pos, joint_rot)
+    joints, hands, lowest = [], [], np.inf
+    for s in range(0, T, 128):  # the world-frame body, and its lowest vertex for the QC, in one pass
+        c = body_model.forward(shape, root_pos[s:s + 128], joint_rot[s:s + 128], with_vertices=True)
+        joints.append(c.joints)
+        hands.append(c.hand_pos)
+        lowest = min(lowest, float(c.vertices[..., 2].min()))
     body = BodyTrack(shape=shape.astype(np.float32), root_pos=root_pos.astype(np.float32),
                      root_quat=joint_rot[:, 0].astype(np.float32), joint_rot=joint_rot.astype(np.float32),
-                     joint_pos=posed.joints, hand_pos=posed.hand_pos)
+                     joint_pos=np.concatenate(joints), hand_pos=np.concatenate(hands))
 
     # Camera: x_cam = R_ws x_smpl + t_ws (SMPL rotates about J_0), x_smpl = C^T x_p, x_p = Rf^T x_world + origin.
     j0 = body_model.smpl_pelvis(shape)
@@ -298,8 +303,6 @@ def human_from_params(params, body_model, intrinsics: np.ndarray, times: np.ndar
     world_points = frame.to_world(points)
     st = frame.stance[1:] & frame.stance[:-1]
     slide = np.linalg.norm(np.diff(world_points[:, feet, :2], axis=0), axis=-1) * fps
-    lowest = min(float(body_model.forward(shape, root_pos[s:s + 128], joint_rot[s:s + 128], with_vertices=True)
-                       .vertices[..., 2].min()) for s in range(0, T, 128))
     qc = {
         "source": "precomputed_smpl",
         "below_ground_max_m": float(max(0.0, -lowest)),

@@ -96,95 +96,6 @@ class LinkDef:
     members: tuple[str, ...] = ()
 
 
-def _anny_skeleton() -> tuple[LinkDef, ...]:
-    """The reduced skeleton on Anny's bone labels, in MJCF (depth-first) order."""
-    L = LinkDef
-    links = [L("pelvis", "root", None, "free", "box", True)]
-    for s in ("L", "R"):
-        links += [
-            L(f"{s}_thigh", f"upperleg01.{s}", "pelvis", "xyz", "capsule", True, ((-150, 50), (-70, 70), (-70, 70))),
-            L(f"{s}_shin", f"lowerleg01.{s}", f"{s}_thigh", "xyz", "capsule", True, ((-10, 165), (-30, 30), (-60, 60))),
-            L(f"{s}_foot", f"foot.{s}", f"{s}_shin", "xyz", "box", True, ((-60, 60), (-45, 45), (-45, 45))),
-            L(f"{s}_toes", f"toe3-1.{s}", f"{s}_foot", "hinge", "box", True, ((-60, 45),), axis="toe", gain=0.1),
-        ]
-    links += [
-        L("spine", "spine03", "pelvis", "xyz", "box", True, ((-60, 90), (-60, 60), (-60, 60))),
-        L("chest", "spine01", "spine", "xyz", "box", True, ((-60, 90), (-60, 60), (-60, 60))),
-        L("neck", "neck01", "chest", "xyz", "capsule", False, ((-60, 80), (-60, 60), (-80, 80))),
-        L("head", "head", "neck", "xyz", "capsule", False, ((-60, 80), (-60, 60), (-80, 80))),
-    ]
-    for s in ("L", "R"):
-        links += [
-            L(f"{s}_clavicle", f"clavicle.{s}", "chest", "xyz", "capsule", False, ((-45, 45), (-45, 45), (-45, 45))),
-            L(f"{s}_upper_arm", f"upperarm01.{s}", f"{s}_clavicle", "xyz", "capsule", False, ((-180, 180), (-100, 100), (-180, 180))),
-            L(f"{s}_forearm", f"lowerarm01.{s}", f"{s}_upper_arm", "xyz", "capsule", False, ((-170, 40), (-100, 100), (-130, 130))),
-            L(f"{s}_hand", f"wrist.{s}", f"{s}_forearm", "xyz", "box_pca", False, ((-100, 100), (-100, 100), (-130, 130))),
-            L(f"{s}_thumb1", f"finger1-1.{s}", f"{s}_hand", "xyz", "capsule", False, ((-70, 70), (-70, 70), (-70, 70))),
-            L(f"{s}_thumb2", f"finger1-2.{s}", f"{s}_thumb1", "hinge", "capsule", False, ((-30, 90),), axis="thumb"),
-            L(f"{s}_thumb3", f"finger1-3.{s}", f"{s}_thumb2", "hinge", "capsule", False, ((-30, 90),), axis="thumb"),
-        ]
-        for k in (1, 2, 3):
-            links.append(
-                L(
-                    f"{s}_fingers{k}",
-                    f"finger3-{k}.{s}",
-                    f"{s}_hand" if k == 1 else f"{s}_fingers{k - 1}",
-                    "hinge",
-                    "box_pca",
-                    False,
-                    ((-30, 100),),
-                    axis="finger",
-                    members=tuple(f"finger{f}-{k}.{s}" for f in (2, 3, 4, 5)),
-                )
-            )
-    return tuple(links)
-
-
-def _smpl_skeleton() -> tuple[LinkDef, ...]:
-    """The same reduced skeleton on SMPL-X / SMPL-H joint names (``smplx.joint_names``).
-
-    An SMPL joint's rotation moves the segment below it, as an Anny bone does, so each link
-    follows the joint at its origin: the shin follows ``left_knee``, the toes ``left_foot``;
-    ``spine2`` folds into the spine link, jaw and eyes into the head.
-    """
-    L = LinkDef
-    sides = {"L": "left", "R": "right"}
-    links = [L("pelvis", "pelvis", None, "free", "box", True)]
-    for s, side in sides.items():
-        links += [
-            L(f"{s}_thigh", f"{side}_hip", "pelvis", "xyz", "capsule", True, ((-150, 50), (-70, 70), (-70, 70))),
-            L(f"{s}_shin", f"{side}_knee", f"{s}_thigh", "xyz", "capsule", True, ((-10, 165), (-30, 30), (-60, 60))),
-            L(f"{s}_foot", f"{side}_ankle", f"{s}_shin", "xyz", "box", True, ((-60, 60), (-45, 45), (-45, 45))),
-            L(f"{s}_toes", f"{side}_foot", f"{s}_foot", "hinge", "box", True, ((-60, 45),), axis="toe", gain=0.1),
-        ]
-    links += [
-        L("spine", "spine1", "pelvis", "xyz", "box", True, ((-60, 90), (-60, 60), (-60, 60))),
-        L("chest", "spine3", "spine", "xyz", "box", True, ((-60, 90), (-60, 60), (-60, 60))),
-        L("neck", "neck", "chest", "xyz", "capsule", False, ((-60, 80), (-60, 60), (-80, 80))),
-        L("head", "head", "neck", "xyz", "capsule", False, ((-60, 80), (-60, 60), (-80, 80))),
-    ]
-    for s, side in sides.items():
-        links += [
-            L(f"{s}_clavicle", f"{side}_collar", "chest", "xyz", "capsule", False, ((-45, 45), (-45, 45), (-45, 45))),
-            L(f"{s}_upper_arm", f"{side}_shoulder", f"{s}_clavicle", "xyz", "capsule", False, ((-180, 180), (-100, 100), (-180, 180))),
-            L(f"{s}_forearm", f"{side}_elbow", f"{s}_upper_arm", "xyz", "capsule", False, ((-170, 40), (-100, 100), (-130, 130))),
-            L(f"{s}_hand", f"{side}_wrist", f"{s}_forearm", "xyz", "box_pca", False, ((-100, 100), (-100, 100), (-130, 130))),
-            L(f"{s}_thumb1", f"{side}_thumb1", f"{s}_hand", "xyz", "capsule", False, ((-70, 70), (-70, 70), (-70, 70))),
-            L(f"{s}_thumb2", f"{side}_thumb2", f"{s}_thumb1", "hinge", "capsule", False, ((-30, 90),), axis="thumb"),
-            L(f"{s}_thumb3", f"{side}_thumb3", f"{s}_thumb2", "hinge", "capsule", False, ((-30, 90),), axis="thumb"),
-        ]
-        for k in (1, 2, 3):
-            links.append(L(f"{s}_fingers{k}", f"{side}_middle{k}", f"{s}_hand" if k == 1 else f"{s}_fingers{k - 1}",
-                           "hinge", "box_pca", False, ((-30, 100),), axis="finger",
-                           members=tuple(f"{side}_{f}{k}" for f in ("index", "middle", "ring", "pinky"))))
-    return tuple(links)
-
-
-SKELETONS: dict[str, tuple[LinkDef, ...]] = {"anny": _anny_skeleton(), "smplx": _smpl_skeleton(), "smplh": _smpl_skeleton()}
-"""Reduced skeleton per body model (``BodyModel.name``)."""
-
-
-
 def _anny_fingers(side: str) -> list[tuple[str, str, str]]:
     return [tuple(f"finger{f}-{k}.{side}" for k in (1, 2, 3)) for f in range(1, 6)]
 
@@ -197,6 +108,61 @@ def _smpl_fingers(side: str) -> list[tuple[str, str, str]]:
 FINGER_CHAINS = {"anny": _anny_fingers, "smplx": _smpl_fingers, "smplh": _smpl_fingers}
 """Per body model: side ("L" / "R") -> five (base, middle, tip) phalanx joint names, thumb to
 pinky (the hinge axes come from their rest positions)."""
+
+# The joint each link follows, per body model ("{s}": the side as the model spells it). An SMPL
+# joint's rotation moves the segment below it, as an Anny bone does, so each link follows the joint
+# at its origin (the shin ``left_knee``, the toes ``left_foot``); SMPL's spine2 folds into the spine
+# link, jaw and eyes into the head.
+_ANNY_BONES = {"pelvis": "root", "thigh": "upperleg01.{s}", "shin": "lowerleg01.{s}", "foot": "foot.{s}",
+               "toes": "toe3-1.{s}", "spine": "spine03", "chest": "spine01", "neck": "neck01", "head": "head",
+               "clavicle": "clavicle.{s}", "upper_arm": "upperarm01.{s}", "forearm": "lowerarm01.{s}", "hand": "wrist.{s}"}
+_SMPL_BONES = {"pelvis": "pelvis", "thigh": "{s}_hip", "shin": "{s}_knee", "foot": "{s}_ankle", "toes": "{s}_foot",
+               "spine": "spine1", "chest": "spine3", "neck": "neck", "head": "head", "clavicle": "{s}_collar",
+               "upper_arm": "{s}_shoulder", "forearm": "{s}_elbow", "hand": "{s}_wrist"}
+
+
+def _reduced_skeleton(bones: dict[str, str], sides: dict[str, str], fingers) -> tuple[LinkDef, ...]:
+    """The reduced skeleton in MJCF (depth-first) order. bones: link -> body-model joint name
+    (``{s}`` = ``sides[L / R]``); fingers: ``FINGER_CHAINS`` entry (thumb links follow its thumb
+    chain, the finger groups its middle finger, with the other four fingers as members)."""
+    L = LinkDef
+    b = lambda link, s="": bones[link].format(s=sides.get(s, s))  # noqa: E731
+    links = [L("pelvis", b("pelvis"), None, "free", "box", True)]
+    for s in ("L", "R"):
+        links += [
+            L(f"{s}_thigh", b("thigh", s), "pelvis", "xyz", "capsule", True, ((-150, 50), (-70, 70), (-70, 70))),
+            L(f"{s}_shin", b("shin", s), f"{s}_thigh", "xyz", "capsule", True, ((-10, 165), (-30, 30), (-60, 60))),
+            L(f"{s}_foot", b("foot", s), f"{s}_shin", "xyz", "box", True, ((-60, 60), (-45, 45), (-45, 45))),
+            L(f"{s}_toes", b("toes", s), f"{s}_foot", "hinge", "box", True, ((-60, 45),), axis="toe", gain=0.1),
+        ]
+    links += [
+        L("spine", b("spine"), "pelvis", "xyz", "box", True, ((-60, 90), (-60, 60), (-60, 60))),
+        L("chest", b("chest"), "spine", "xyz", "box", True, ((-60, 90), (-60, 60), (-60, 60))),
+        L("neck", b("neck"), "chest", "xyz", "capsule", False, ((-60, 80), (-60, 60), (-80, 80))),
+        L("head", b("head"), "neck", "xyz", "capsule", False, ((-60, 80), (-60, 60), (-80, 80))),
+    ]
+    for s in ("L", "R"):
+        thumb, *others = fingers(s)
+        links += [
+            L(f"{s}_clavicle", b("clavicle", s), "chest", "xyz", "capsule", False, ((-45, 45), (-45, 45), (-45, 45))),
+            L(f"{s}_upper_arm", b("upper_arm", s), f"{s}_clavicle", "xyz", "capsule", False, ((-180, 180), (-100, 100), (-180, 180))),
+            L(f"{s}_forearm", b("forearm", s), f"{s}_upper_arm", "xyz", "capsule", False, ((-170, 40), (-100, 100), (-130, 130))),
+            L(f"{s}_hand", b("hand", s), f"{s}_forearm", "xyz", "box_pca", False, ((-100, 100), (-100, 100), (-130, 130))),
+            L(f"{s}_thumb1", thumb[0], f"{s}_hand", "xyz", "capsule", False, ((-70, 70), (-70, 70), (-70, 70))),
+            L(f"{s}_thumb2", thumb[1], f"{s}_thumb1", "hinge", "capsule", False, ((-30, 90),), axis="thumb"),
+            L(f"{s}_thumb3", thumb[2], f"{s}_thumb2", "hinge", "capsule", False, ((-30, 90),), axis="thumb"),
+        ]
+        for k in (1, 2, 3):
+            links.append(L(f"{s}_fingers{k}", others[1][k - 1], f"{s}_hand" if k == 1 else f"{s}_fingers{k - 1}",
+                           "hinge", "box_pca", False, ((-30, 100),), axis="finger",
+                           members=tuple(chain[k - 1] for chain in others)))
+    return tuple(links)
+
+
+_SMPL_SKELETON = _reduced_skeleton(_SMPL_BONES, {"L": "left", "R": "right"}, _smpl_fingers)
+SKELETONS: dict[str, tuple[LinkDef, ...]] = {
+    "anny": _reduced_skeleton(_ANNY_BONES, {}, _anny_fingers), "smplx": _SMPL_SKELETON, "smplh": _SMPL_SKELETON}
+"""Reduced skeleton per body model (``BodyModel.name``)."""
 
 _HAND_LINK_SUFFIXES = ("hand", "thumb1", "thumb2", "thumb3", "fingers1", "fingers2", "fingers3")
 
