@@ -5,7 +5,8 @@ The template (canonical mesh, unknown scale) is rendered at each candidate scale
 ``ScaleConfig.steps`` values over [lo, hi] at the reference frames' object poses. Each frame
 scores ``IoU(rendered silhouette, observed mask) * exp(-0.5 (dz / sigma)^2)``, with dz the
 median depth difference [m] between the rendered object and the observed (human-anchored) depth
-on the pixels both cover. The scale's score is the median over frames; s* is the best. When
+on the pixels both cover. The scale's score is the median over frames; s* is the best, by default
+interpolated between grid steps (``ScaleConfig.refine``, ``best_scale``). When
 |s* - 1| > ``reregister_above`` the poses are re-registered at s* (a caller-supplied function) and
 the search runs once more.
 
@@ -42,6 +43,8 @@ class ScaleConfig(Strict):
     depth_sigma: float = Field(0.05, gt=0, description="Depth tolerance sigma of the score [m] (paper: 0.05).")
     reregister_above: float = Field(0.25, ge=0, description="Re-register the poses and search again once when |s* - 1| exceeds this (paper: 0.25).")
     min_area: int = Field(200, ge=1, description="Reference frames need at least this many mask pixels.")
+    refine: bool = Field(True, description="Interpolate s* between grid steps: the vertex of the parabola through the best score and its two "
+        "neighbours (our addition; False keeps the paper's grid value). One grid step is 8% of s at s = 1.")
     max_occlusion: float = Field(0.2, ge=0, le=1, description="Reference frames may have at most this share of the mask's outline region covered by occluders.")
 
 
@@ -117,6 +120,22 @@ def score_scales(mesh: ObjectMesh, poses: np.ndarray, intrinsics: np.ndarray, wo
     return out
 
 
+def best_scale(scales: np.ndarray, scores: np.ndarray, refine: bool = True) -> float:
+    """s* of evenly spaced ``scales`` (S,) with ``scores`` (S,): the best grid value, or with
+    ``refine`` the vertex of the parabola through it and its neighbours (kept within half a step;
+    the grid value at either end of the range or where the scores are not concave there)."""
+    i = int(np.argmax(scores))
+    s = float(scales[i])
+    if not refine or i == 0 or i == len(scales) - 1:
+        return s
+    a, b, c = (float(x) for x in scores[i - 1:i + 2])
+    curvature = a - 2 * b + c
+    if curvature >= 0:
+        return s
+    offset = float(np.clip(0.5 * (a - c) / curvature, -0.5, 0.5))
+    return s + offset * float(scales[1] - scales[0])
+
+
 def estimate_scale(mesh: ObjectMesh, poses: np.ndarray, intrinsics: np.ndarray, world_to_camera: np.ndarray,
                    width: int, height: int, masks: np.ndarray, depth: np.ndarray | None = None,
                    config: ScaleConfig | None = None,
@@ -132,10 +151,10 @@ def estimate_scale(mesh: ObjectMesh, poses: np.ndarray, intrinsics: np.ndarray, 
     args = (np.asarray(intrinsics, np.float32), np.asarray(world_to_camera, np.float32), width, height, masks, depth, scales, config)
     frame = score_scales(mesh, np.asarray(poses, np.float32), *args, device=device, align=align)
     scores = np.median(frame, axis=1)
-    best = float(scales[int(np.argmax(scores))])
+    best = best_scale(scales, scores, config.refine)
     rereg = False
     if reregister is not None and abs(best - 1.0) > config.reregister_above:
         frame = score_scales(mesh, np.asarray(reregister(best), np.float32), *args, device=device, align=align)
         scores = np.median(frame, axis=1)
-        best, rereg = float(scales[int(np.argmax(scores))]), True
+        best, rereg = best_scale(scales, scores, config.refine), True
     return ScaleEstimate(scale=best, scales=scales, scores=scores, frame_scores=frame, reregistered=rereg)

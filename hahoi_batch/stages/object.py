@@ -24,6 +24,10 @@ Steps (``reconstruct_object``):
    (``perception.object_scale``: 13 scales, 8 reference frames, IoU x depth score, one
    re-registration); without one, the same scales and frames scored by the tracker's objective
    (the floor and hands are the metric cue, ``_estimate_scale``). A scale s* != 1 re-tracks.
+7. **mask refinement** (segmenter masks only, ``mask_refine_rounds``): each mask is cut to the
+   tracked object's silhouette grown by a margin (``refine_masks``), and the clip is tracked again
+   when masks changed: a segmenter that crept into a shadow or the body cannot drag a rigid mesh
+   all the way with it.
 
 QC (``ObjectResult.qc``): mean health, share of frames re-registered / interpolated / with a
 visible mask, deepest object point below the floor [m], the mesh and mask sources, s*.
@@ -322,13 +326,26 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
             # supports): one more round from the re-tracked poses moves s* the rest of the way
             s, reregistered = _estimate_scale(mesh, result, masks, occluder, occ, K, E, W, H, depth, hands, depth_hint, config, log)
             mesh_info["scale_reregistered"] = mesh_info.get("scale_reregistered", False) or reregistered
-            if s == 1.0:
+            if abs(s - 1.0) < 1e-3:
                 break
             scale *= s
             mesh = _scaled(mesh, s)
             if sources["poses"] == "tracker":
                 result = _track(mesh, masks, occ, K, E, depth, hands, depth_hint, config, log)
         timings["scale_s"] = time.perf_counter() - t0
+    # 7: masks refined by the tracked object (the segmenter's, not precomputed ones)
+    if sources["masks"] == "segmenter" and sources["poses"] == "tracker":
+        t0 = time.perf_counter()
+        for k in range(config.mask_refine_rounds):
+            refined, changed = refine_masks(mesh, result, masks, K, E, W, H, config)
+            if log:
+                log(f"object: mask refinement {k + 1}: {int(changed.sum())} of {T} masks cut to the tracked silhouette")
+            if not changed.any():
+                break
+            masks = refined
+            result = _track(mesh, masks, occ, K, E, depth, hands, depth_hint, config, log)
+        timings["refine_s"] = time.perf_counter() - t0
+        visible = masks.reshape(T, -1).sum(1) >= config.tracker.min_mask_px
     timings["frames"] = T
     timings["track_fps"] = T / max(timings["track_s"], 1e-9)
 
@@ -339,6 +356,41 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
     sources["mesh_info"] = {k: v for k, v in mesh_info.items() if k != "source"}
     return ObjectResult(mesh=mesh, track=track, visible=visible, qc=qc, timings=timings, sources=sources,
                         masks=masks if keep_masks else None)
+
+
+def refine_masks(mesh: ObjectMesh, result: TrackResult, masks: np.ndarray, K: np.ndarray, E: np.ndarray, W: int, H: int,
+                 config: ObjectConfig, chunk: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    """Masks (T, H, W) bool cut to the tracked object's silhouette, and (T,) bool: the masks that changed.
+
+    The object alone is rendered at each tracked pose (its whole silhouette: the visible mask lies
+    inside it) and grown by ``config.mask_refine_margin``. Only healthy and degraded frames cut:
+    re-registered and interpolated poses are not trusted. A segmenter that crept into a shadow
+    or the body grew a mask no rigid pose of the mesh explains; the tracker, fitting the whole
+    mask, is pulled only part of the way, so its silhouette cuts most of the leak.
+    K (T, 4), E (T, 3, 4) world_to_camera, ``result.poses`` (T, 7) world_from_object."""
+    import cv2
+
+    from hahoi_batch.geometry.render import RenderMesh, render_silhouettes
+    from hahoi_batch.perception.object_tracker import DEGRADED
+
+    rm = RenderMesh(vertices=np.asarray(mesh.vertices, np.float32), faces=np.asarray(mesh.faces, np.int32))
+    trusted = np.isin(result.mode, (HEALTHY, DEGRADED)) & masks.reshape(len(masks), -1).any(1)
+    out = masks.copy()
+    idx = np.flatnonzero(trusted)
+    for i in range(0, len(idx), chunk):
+        ts = idx[i:i + chunk]
+        sil = render_silhouettes(rm, K[ts].astype(np.float32), E[ts].astype(np.float32), W, H,
+                                 result.poses[ts].astype(np.float32), device=config.device)["silhouette"]
+        for s, t in zip(sil, ts):
+            if not s.any():
+                continue
+            ys, xs = np.nonzero(s)
+            r = max(2.0, config.mask_refine_margin * max(np.ptp(ys), np.ptp(xs)))
+            grown = cv2.distanceTransform((~s).view(np.uint8), cv2.DIST_L2, 3) <= r
+            out[t] &= grown
+    inter = (out & masks).reshape(len(masks), -1).sum(1)
+    union = np.maximum((out | masks).reshape(len(masks), -1).sum(1), 1)
+    return out, inter / union < config.mask_refine_changed
 
 
 def _prompt_region(prompt: dict, width: int, height: int) -> np.ndarray:
@@ -473,7 +525,7 @@ def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H,
     objective instead: the tracked pose moved along its viewing ray so that the silhouette keeps
     its size, refined, then IoU minus the floor / support terms (the floor and the hands are
     metric); the median over the frames picks s*."""
-    from hahoi_batch.perception.object_scale import estimate_scale, select_reference_frames
+    from hahoi_batch.perception.object_scale import best_scale, estimate_scale, select_reference_frames
 
     ref = select_reference_frames(masks, occluder.silhouettes(), config.scale)
     ref = ref[result.mode[ref] != INTERPOLATED]
@@ -493,7 +545,7 @@ def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H,
         med = np.median(scores, axis=1)
         if log:
             log("object scale scores: " + ", ".join(f"{s:.2f}:{m:.3f}" for s, m in zip(scales, med)))
-        return float(scales[int(np.argmax(med))]), False
+        return best_scale(scales, med, config.scale.refine), False
 
     def reregister(s: float) -> np.ndarray:
         tr = ObjectTracker(_scaled(mesh, s), config.tracker, device=config.device)

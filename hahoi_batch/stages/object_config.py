@@ -38,6 +38,11 @@ class ObjectConfig(StageConfig):
     occluder_front_m: float | None = Field(None, ge=0.0, description="Near a held object, body pixels are released from the masks' \"never object\" set "
         "only when they lie behind the nearer hand by more than this [m] (an arm across the object's front stays out of its mask); None: all of them are "
         "released (the default: a fitted torso close behind the hands, as in a goblet squat, would cut the object's mask).")
+    mask_refine_rounds: int = Field(0, ge=0, description="Rounds of refining the segmenter's masks by the tracked object: each mask is cut to the "
+        "rendered silhouette of its tracked pose (healthy and degraded frames) grown by ``mask_refine_margin``, and the clip is tracked again when a mask "
+        "changed. A rigid mesh cannot follow a mask that creeps into a shadow or the body, so its silhouette bounds the leak; 0 = off.")
+    mask_refine_margin: float = Field(0.06, ge=0, description="Growth of the tracked silhouette that a refined mask may fill [share of the silhouette's longest side; at least 2 px].")
+    mask_refine_changed: float = Field(0.97, gt=0, le=1, description="A mask changed when its IoU with the refined one is below this; the clip is re-tracked only then.")
     max_buffered_frames: int = Field(600, ge=0, description="Frames kept in memory while the object is not found yet, to segment them backwards once it is.")
     device: str | None = Field(None, description="Warp device of the renderer (None: Warp's default, CUDA when present).")
     min_visible_fraction: float = Field(0.1, ge=0, le=1, description="Fail the sequence when the object's mask is empty in more than 1 - this share of frames.")

@@ -9,7 +9,7 @@ import trimesh
 
 from hahoi_batch.geometry import rotations as rot
 from hahoi_batch.geometry.render import RenderMesh, render_silhouettes
-from hahoi_batch.perception.object_scale import ScaleConfig, estimate_scale, select_reference_frames
+from hahoi_batch.perception.object_scale import ScaleConfig, best_scale, estimate_scale, select_reference_frames
 from hahoi_batch.structures import ObjectMesh
 
 W, H = 160, 120
@@ -50,6 +50,31 @@ def test_known_scale_is_recovered_within_one_step(template, truth):
     wrong_masks, _ = _observe(template, 1.0, poses, intr, E)
     est_d = estimate_scale(template, poses, intr, E, W, H, wrong_masks, depth, device="cpu")
     assert est_d.scores.max() <= est.scores.max()
+
+
+@pytest.mark.parametrize("truth", [1.25, 0.8, 1.1, 0.77])
+def test_refined_scale_is_within_five_percent(template, truth):
+    """Between grid steps (0.77 lies between 0.75 and 0.833) the parabola through the best
+    score and its neighbours lands within the issue's 5%; the paper's grid alone returns a grid value."""
+    poses, intr, E = _views()
+    masks, depth = _observe(template, truth, poses, intr, E)
+    est = estimate_scale(template, poses, intr, E, W, H, masks, depth, device="cpu")
+    assert abs(est.scale / truth - 1) <= 0.05, (est.scale, truth)
+    grid = estimate_scale(template, poses, intr, E, W, H, masks, depth, ScaleConfig(refine=False), device="cpu")
+    assert np.isclose(grid.scales, grid.scale).any()
+    assert abs(est.scale - truth) <= abs(grid.scale - truth) + 0.01
+
+
+def test_best_scale_interpolates_only_inside_a_concave_peak():
+    scales = np.linspace(0.5, 1.5, 13)
+    step = scales[1] - scales[0]
+    peak = 0.8
+    scores = 1 - (scales - peak) ** 2  # a parabola: its vertex exactly
+    assert np.isclose(best_scale(scales, scores), peak)
+    assert best_scale(scales, scores, refine=False) == scales[np.argmax(scores)]
+    assert best_scale(scales, scales) == 1.5  # best at the end of the range: the grid value
+    flat = np.r_[np.zeros(5), 1.0, 1.0, np.zeros(6)]  # two equal best: within half a step of the first
+    assert abs(best_scale(scales, flat) - scales[5]) <= step / 2 + 1e-9
 
 
 def test_large_scale_triggers_one_reregistration(template):

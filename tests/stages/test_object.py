@@ -150,3 +150,32 @@ def test_mask_occluder_keeps_an_arm_in_front_of_a_held_object():
     assert not never[20, 10]  # no body: never excluded
     legacy = _mask_occluder(depth, seen)  # without hand depths: the whole region is released
     assert not legacy[27, 40] and legacy[55, 40]
+
+
+def test_refine_masks_cuts_a_leak_to_the_tracked_silhouette():
+    """A mask that crept into a shadow beside the object is cut to the tracked pose's silhouette
+    (grown by the margin); the object's own pixels stay; untrusted (interpolated) frames are kept."""
+    import trimesh
+
+    from hahoi_batch.geometry.render import RenderMesh, render_silhouettes
+    from hahoi_batch.perception.object_tracker import HEALTHY, INTERPOLATED, TrackResult
+    from hahoi_batch.stages.object import refine_masks
+    from hahoi_batch.structures import ObjectMesh
+
+    w, h, n = 160, 120, 3
+    box = trimesh.creation.box((0.3, 0.2, 0.25))
+    mesh = ObjectMesh(vertices=box.vertices.astype(np.float32), faces=box.faces.astype(np.int32))
+    K = np.tile(np.array([150.0, 150.0, w / 2, h / 2]), (n, 1))
+    E = np.tile(np.concatenate([np.eye(3), np.zeros((3, 1))], 1), (n, 1, 1))
+    poses = np.tile(np.array([0.0, 0.0, 2.5, 0, 0, 0, 1.0]), (n, 1))
+    sil = render_silhouettes(RenderMesh(vertices=mesh.vertices, faces=mesh.faces), K.astype(np.float32), E.astype(np.float32),
+                             w, h, poses.astype(np.float32), device="cpu")["silhouette"]
+    masks = sil.copy()
+    masks[:, 70:110, 100:130] = True  # a leak beside the box (which spans x 62..97)
+    masks[2] = sil[2]  # frame 2 is clean
+    result = TrackResult(poses=poses, health=np.ones(n), mode=np.array([HEALTHY, INTERPOLATED, HEALTHY], np.int8),
+                         iou=np.ones(n), reregistrations=0, rendered=0)
+    refined, changed = refine_masks(mesh, result, masks, K, E, w, h, ObjectConfig(device="cpu"))
+    assert changed.tolist() == [True, False, False]
+    assert (refined[0] >= sil[0]).all() and refined[0, 90:110, 110:130].sum() == 0
+    assert (refined[1] == masks[1]).all() and (refined[2] == sil[2]).all()
