@@ -571,10 +571,10 @@ def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H,
 
 
 def _refine_reference(mesh, poses, ref, masks, occ, K, E, depth, hands, config: ObjectConfig):
-    """Poses (N, 7) of the reference frames ``ref`` refined with ``mesh`` (2 tracker rounds, on
+    """Poses (N, 7) of the reference frames ``ref`` refined with ``mesh`` (``scale.pose_rounds`` tracker rounds, on
     mask and depth when given) -> (refined poses (N, 7), scores (N,): health minus the floor and
     support terms)."""
-    tr = ObjectTracker(mesh, config.tracker.model_copy(update={"rounds": 2}), device=config.device)
+    tr = ObjectTracker(mesh, config.tracker.model_copy(update={"rounds": config.scale.pose_rounds}), device=config.device)
     out, scores = np.zeros((len(ref), 7)), np.zeros(len(ref))
     for n, t in enumerate(ref):
         tr.set_hands(hands[t])

@@ -112,10 +112,9 @@ def test_scale_of_an_unscaled_mesh_is_estimated_with_relative_depth(clip, anny, 
     sc["precomputed"] = {"object_mesh": str(tmp_path / "big.ply"), "masks": str(r.masks), "depth": str(tmp_path / "relative.npz")}
     res = reconstruct_object(r.video, human, anny, sc, ObjectConfig())
     assert res.sources["mesh"] == "precomputed" and res.sources["depth"].startswith("precomputed (affine scale 2.5")
-    # within one step of the 13-scale grid (s* 0.833 for the true 0.769 here; the 5% would
-    # need the grid's 0.75): the poses tracked at the wrong scale keep a little of its compromise
-    step = 1.0 / 12
-    assert abs(res.qc["scale"] - 1 / 1.3) <= step, res.qc["scale"]
+    # the 5%: s* 0.797 for the true 0.769 (3.6%; the grid alone gave 0.833, 8.3%, with
+    # 2 pose rounds per scale 0.804): the poses tracked at the wrong scale keep a little of its compromise
+    assert abs(res.qc["scale"] * 1.3 - 1) <= 0.05, res.qc["scale"]
     assert np.median(np.linalg.norm(res.track.pos - traj.object.pos, axis=1)) < 0.03
 
 
