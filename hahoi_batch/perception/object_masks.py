@@ -28,7 +28,7 @@ Tracking (each later frame)
   rest and the occluder certain background. Occluder pixels get colours drawn from the crop's
   background, or GrabCut would learn the person's colours as background (a red shirt, a red box);
 * pixels that look as they did a frame ago keep their label (object pixels moved by the object's
-  motion, background pixels beyond ``bg_lock`` px of the object and the person by the
+  motion, background pixels beyond ``bg_lock`` px (default 0) of the object and the person by the
   background's): without this, GrabCut nibbles where the object's colours meet similar
   background and absorbs adjacent shadows, and each error feeds the next frame's colour models;
 * the object colour model is learnt once, at the start (``fg_model="frozen"``); the background
@@ -77,7 +77,9 @@ class ObjectMaskConfig(Strict):
     core: float = Field(0.2, ge=0, description="Predicted mask eroded by this much is certain object [share of its size]; 0 = none.")
     min_area: int = Field(12, ge=1, description="Masks smaller than this are empty [px].")
     same_threshold: float = Field(45.0, ge=0, description="Predicted object pixels whose colour changed less than this since the last frame (motion compensated) are certain object [0-255 RGB units]; 0 = off.")
-    bg_lock: int = Field(2, ge=-1, description="Background pixels this far [px] from the object and the occluder that look as they did keep their label; -1 = off.")
+    bg_lock: int = Field(0, ge=-1, description="Background pixels this far [px] from the object and the occluder that look as they did keep their label; -1 = off. "
+        "0: right up to the object's outline, so an unchanged shadow or floor beside it is never absorbed (with 2 px a mask crept 2 px a frame into a "
+        "box's floor shadow, and each absorbed pixel was then locked as object).")
     remember_hidden: bool = Field(True, description="Keep the occluded part of the object (amodal mask) while it is hidden.")
     lost_ratio: float = Field(0.2, gt=0, lt=1, description="Lost when the visible area drops below this share of the predicted visible area.")
     point_window: float = Field(0.3, gt=0, le=1, description="A point prompt first searches a square of this share of the image's shorter side.")
