@@ -30,7 +30,9 @@ Steps (``reconstruct_object``):
    all the way with it.
 
 QC (``ObjectResult.qc``): mean health, share of frames re-registered / interpolated / with a
-visible mask, deepest object point below the floor [m], the mesh and mask sources, s*.
+visible mask, deepest object point below the floor [m], the mesh and mask sources, s*, and the
+median IoU of the tracked object's rendered silhouette against the masks (``rendered_mask_iou``,
+over the visible frames that were tracked, not interpolated).
 """
 
 from __future__ import annotations
@@ -352,7 +354,11 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
     track = ObjectTrack(pos=result.poses[:, :3].astype(np.float32), quat=rot.normalize(result.poses[:, 3:]).astype(np.float32),
                         health=result.health.astype(np.float32), mode=result.mode.astype(np.int8))
     qc = object_qc(mesh, track, visible)
-    qc.update(scale=scale, mesh_source=sources["mesh"], masks_source=sources["masks"], reregistrations=result.reregistrations)
+    tracked = visible & (result.mode != INTERPOLATED)
+    # the tracked object's rendered silhouette against the masks it followed: how well one rigid
+    # mesh explains the masks, where no ground truth exists (real footage)
+    qc.update(scale=scale, mesh_source=sources["mesh"], masks_source=sources["masks"], reregistrations=result.reregistrations,
+              rendered_mask_iou=float(np.median(result.iou[tracked])) if tracked.any() else None)
     sources["mesh_info"] = {k: v for k, v in mesh_info.items() if k != "source"}
     return ObjectResult(mesh=mesh, track=track, visible=visible, qc=qc, timings=timings, sources=sources,
                         masks=masks if keep_masks else None)

@@ -45,10 +45,11 @@ def test_template_and_default_masks(clip, anny):
     assert set(np.unique(res.track.mode)) <= set(range(len(TRACKER_MODES)))
     terr, rerr = _errors(res, traj, r.sequence.mesh)
     # a coarse bar: 240x180 px with the embedded masks; the accuracy figures (320x240, 8 cases)
-    # are docs/benchmarks.md's (median 6.9 cm there)
+    # are docs/benchmarks.md's (median 3.6 cm there)
     assert np.median(terr) < 0.25 and res.qc["visible_share"] > 0.7, (np.median(terr), res.qc)
     assert res.qc["below_floor_max_m"] < 0.05
-    for key in ("mean_health", "reregistered_share", "interpolated_share", "visible_share", "below_floor_max_m"):
+    assert res.qc["rendered_mask_iou"] > 0.6, res.qc
+    for key in ("mean_health", "reregistered_share", "interpolated_share", "visible_share", "below_floor_max_m", "rendered_mask_iou"):
         assert 0.0 <= res.qc[key] <= 1.0 or key == "below_floor_max_m"
     json.dumps(res.qc)  # plain numbers, for the job report
 
