@@ -14,7 +14,7 @@ class FitConfig(Strict):
 
     iterations: tuple[int, int, int] = Field((60, 150, 50), description="Adam iterations of stage 1 (root on torso), 2 (all) and 3 (all, shape relinearised).")
     ik_iterations: int = Field(80, ge=0, description="Adam iterations between stages 1 and 2 that pose the body on the 3D world landmarks alone (a well-conditioned start for deep bends, where 2D alone has local minima).")
-    lr: float = Field(0.03, gt=0, description="Adam learning rate (radians / metres / shape units per step, roughly).")
+    lr: float = Field(0.005, gt=0, description="Adam learning rate (radians / metres / shape units per step, roughly). Adam moves every joint about this far per step: at 0.03 the fit ended jittering around its optimum (PA-MPJPE 43 mm on exact keypoints of a rendered lift; 19 mm at 0.01).")
     w_2d: float = Field(1.0, ge=0, description="2D reprojection term (error in units of the image height).")
     w_hand_2d: float = Field(0.5, ge=0, description="2D reprojection of the hand landmarks.")
     w_3d: float = Field(1.0, ge=0, description="Body world landmarks vs the model's points, both hip-centred [m].")
