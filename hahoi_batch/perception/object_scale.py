@@ -45,6 +45,8 @@ class ScaleConfig(Strict):
     min_area: int = Field(200, ge=1, description="Reference frames need at least this many mask pixels.")
     refine: bool = Field(True, description="Interpolate s* between grid steps: the vertex of the parabola through the best score and its two "
         "neighbours (our addition; False keeps the paper's grid value). One grid step is 8% of s at s = 1.")
+    rounds: int = Field(2, ge=1, description="Estimate-and-re-track rounds of the object stage: the poses tracked at the old scale pull s* towards it, "
+        "so each round's s* moves part of the way and the next starts from poses re-tracked at it.")
     pose_rounds: int = Field(6, ge=1, description="Tracker rounds that refine each reference pose at each scale before it is scored.")
     max_occlusion: float = Field(0.2, ge=0, le=1, description="Reference frames may have at most this share of the mask's outline region covered by occluders.")
 

@@ -323,9 +323,9 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
     scale = 1.0
     if config.scale_mode == "estimate" or (config.scale_mode == "auto" and not mesh_info["metric"]):
         t0 = time.perf_counter()
-        for _ in range(2):
+        for _ in range(config.scale.rounds):
             # the tracked poses carry the old scale's compromise (between silhouette and depth or
-            # supports): one more round from the re-tracked poses moves s* the rest of the way
+            # supports): another round from the re-tracked poses moves s* further
             s, reregistered = _estimate_scale(mesh, result, masks, occluder, occ, K, E, W, H, depth, hands, depth_hint, config, log)
             mesh_info["scale_reregistered"] = mesh_info.get("scale_reregistered", False) or reregistered
             if abs(s - 1.0) < 1e-3:
@@ -336,7 +336,7 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
                 result = _track(mesh, masks, occ, K, E, depth, hands, depth_hint, config, log)
         timings["scale_s"] = time.perf_counter() - t0
     # 7: masks refined by the tracked object (the segmenter's, not precomputed ones)
-    if sources["masks"] == "segmenter" and sources["poses"] == "tracker":
+    if config.mask_refine_rounds and sources["masks"] == "segmenter" and sources["poses"] == "tracker":
         t0 = time.perf_counter()
         for k in range(config.mask_refine_rounds):
             refined, changed = refine_masks(mesh, result, masks, K, E, W, H, config)
