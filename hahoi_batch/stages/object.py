@@ -276,7 +276,7 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
             raise InputError(f"{video_path}: decoded {n} frames, but the human stage has {T}")
         sources["masks"] = "segmenter"
     timings["masks_s"] = time.perf_counter() - t0
-    visible = masks.reshape(T, -1).sum(1) >= config.tracker.min_mask_px
+    visible = _visible(masks, config)
     if visible.mean() < config.min_visible_fraction:
         raise NoObjectError(f"{video_path}: the object was found in {int(visible.sum())} of {T} frames "
                             f"(need {config.min_visible_fraction:.0%}); give a prompt or precomputed masks in the sidecar")
@@ -347,7 +347,7 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
             masks = refined
             result = _track(mesh, masks, occ, K, E, depth, hands, depth_hint, config, log)
         timings["refine_s"] = time.perf_counter() - t0
-        visible = masks.reshape(T, -1).sum(1) >= config.tracker.min_mask_px
+        visible = _visible(masks, config)
     timings["frames"] = T
     timings["track_fps"] = T / max(timings["track_s"], 1e-9)
 
@@ -364,6 +364,11 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
                         masks=masks if keep_masks else None)
 
 
+def _visible(masks: np.ndarray, config: ObjectConfig) -> np.ndarray:
+    """(T,) bool: frames whose mask (T, H, W) is large enough to be an observation."""
+    return masks.reshape(len(masks), -1).sum(1) >= config.tracker.min_mask_px
+
+
 def refine_masks(mesh: ObjectMesh, result: TrackResult, masks: np.ndarray, K: np.ndarray, E: np.ndarray, W: int, H: int,
                  config: ObjectConfig, chunk: int = 32) -> tuple[np.ndarray, np.ndarray]:
     """Masks (T, H, W) bool cut to the tracked object's silhouette, and (T,) bool: the masks that changed.
@@ -374,9 +379,8 @@ def refine_masks(mesh: ObjectMesh, result: TrackResult, masks: np.ndarray, K: np
     or the body grew a mask no rigid pose of the mesh explains; the tracker, fitting the whole
     mask, is pulled only part of the way, so its silhouette cuts most of the leak.
     K (T, 4), E (T, 3, 4) world_to_camera, ``result.poses`` (T, 7) world_from_object."""
-    import cv2
-
     from hahoi_batch.geometry.render import RenderMesh, render_silhouettes
+    from hahoi_batch.perception.object_masks import _dilate
     from hahoi_batch.perception.object_tracker import DEGRADED
 
     rm = RenderMesh(vertices=np.asarray(mesh.vertices, np.float32), faces=np.asarray(mesh.faces, np.int32))
@@ -391,9 +395,7 @@ def refine_masks(mesh: ObjectMesh, result: TrackResult, masks: np.ndarray, K: np
             if not s.any():
                 continue
             ys, xs = np.nonzero(s)
-            r = max(2.0, config.mask_refine_margin * max(np.ptp(ys), np.ptp(xs)))
-            grown = cv2.distanceTransform((~s).view(np.uint8), cv2.DIST_L2, 3) <= r
-            out[t] &= grown
+            out[t] &= _dilate(s, max(2.0, config.mask_refine_margin * max(np.ptp(ys), np.ptp(xs))))
     inter = (out & masks).reshape(len(masks), -1).sum(1)
     union = np.maximum((out | masks).reshape(len(masks), -1).sum(1), 1)
     return out, inter / union < config.mask_refine_changed
