@@ -229,12 +229,14 @@ def bench_human(args) -> dict:
 def bench_object(args) -> dict:
     """Object stage on rendered synthetic videos, with the ground-truth human as the anchor (the
     object stage's own error): per case and mesh source (the template with the default masks, the
-    template with exact masks, a fitted primitive), median translation error, symmetry-aware
-    rotation error, ADD-S and CD-o [cm] per frame, the default masks' IoU against the rendered
-    ones, QC, and tracker frames per second."""
+    template with exact masks, a fitted primitive, the template at a wrong scale with relative
+    depth), median translation error, symmetry-aware rotation error, ADD-S and CD-o [cm] per
+    frame, scale error [%] (unscaled), the default masks' IoU against the rendered ones, QC, and
+    tracker frames per second."""
     import statistics
 
     import numpy as np
+    import trimesh
 
     from hahoi_batch.bodies import load_body
     from hahoi_batch.geometry import rotations as rot
@@ -244,7 +246,7 @@ def bench_object(args) -> dict:
     from hahoi_batch.stages.ingest import read_sidecar
     from hahoi_batch.stages.object import ObjectConfig, reconstruct_object
     from hahoi_batch.synth.motion import SynthSpec, generate
-    from hahoi_batch.synth.video import load_masks, render_sequence
+    from hahoi_batch.synth.video import load_depth, load_masks, render_sequence
 
     body = load_body("anny")
     W, H = (int(v) for v in args.size.split("x"))
@@ -270,6 +272,16 @@ def bench_object(args) -> dict:
                     if mode == "primitive":
                         sc["object"].pop("template")
                         sc["object"].pop("template_unit", None)
+                    factor = 1.0
+                    if mode == "unscaled":  # image-to-3D output at a wrong scale, with MoGe-style relative depth
+                        factor = args.unscaled_factors[k % len(args.unscaled_factors)]
+                        mesh_path, depth_path = Path(tmp) / camera / f"unscaled_{k}.ply", Path(tmp) / camera / f"relative_{k}.npz"
+                        trimesh.Trimesh(np.asarray(seq.mesh.vertices) * factor, seq.mesh.faces).export(mesh_path)
+                        d = load_depth(r.depth)
+                        np.savez(depth_path, depth=np.where(d > 0, 0.4 * d + 0.7, 0).astype(np.float32))
+                        sc["object"].pop("template")
+                        sc["object"].pop("template_unit", None)
+                        sc["precomputed"] = {"object_mesh": str(mesh_path), "depth": str(depth_path)}
                     t0 = time.perf_counter()
                     res = reconstruct_object(r.video, human, body, sc, config, keep_masks=True)
                     wall = time.perf_counter() - t0
@@ -286,6 +298,7 @@ def bench_object(args) -> dict:
                     row = {"sequence": seq.sequence_id, "camera": camera, "mode": mode, "frames": T,
                            "trans_cm": round(100 * float(np.median(terr)), 1),
                            "rot_deg": None if mode == "primitive" else round(float(np.median(rerr)), 1),
+                           "scale_err_pct": round(100 * (res.qc["scale"] * factor - 1), 2) if mode == "unscaled" else None,
                            "add_s_cm": round(statistics.median(add_s), 1), "cd_o_cm": round(statistics.median(cd), 1),
                            "mask_iou": round(float(np.median(inter[seen] / np.maximum(union[seen], 1))), 3) if seen.any() else None,
                            "mean_health": round(res.qc["mean_health"], 3), "reregistered": round(res.qc["reregistered_share"], 3),
@@ -299,6 +312,8 @@ def bench_object(args) -> dict:
         rows = [r for r in result["rows"] if r["mode"] == mode]
         result[f"median_{mode}"] = {k: statistics.median(r[k] for r in rows) for k in ("trans_cm", "add_s_cm", "cd_o_cm", "mask_iou", "track_fps")
                                     if all(r[k] is not None for r in rows)}
+        if mode == "unscaled":
+            result[f"median_{mode}"]["abs_scale_err_pct"] = statistics.median(abs(r["scale_err_pct"]) for r in rows)
         if mode != "primitive":
             result[f"median_{mode}"]["rot_deg"] = statistics.median(r["rot_deg"] for r in rows)
     return result
@@ -785,7 +800,11 @@ def main() -> None:
     ob.add_argument("--size", default="320x240", help="rendered video size WxH")
     ob.add_argument("--motions", nargs="+", default=["lift/box", "carry/box", "push/box", "lift/cylinder"], help="synthetic motion/object pairs")
     ob.add_argument("--cameras", nargs="+", default=["static", "handheld"], help="synthetic camera kinds")
-    ob.add_argument("--modes", nargs="+", default=["template", "exact-masks", "primitive"], help="template (default masks), exact-masks, primitive")
+    ob.add_argument("--modes", nargs="+", default=["template", "exact-masks", "primitive"],
+                    help="template (default masks), exact-masks, primitive, unscaled (the template times a factor as precomputed "
+                         "image-to-3D output, with a relative depth map: the scale estimator)")
+    ob.add_argument("--unscaled-factors", nargs="+", type=float, default=[0.8, 1.3],
+                    help="unscaled mode: the template's wrong scale, one per case in turn")
     ob.add_argument("--config", help="ObjectConfig overrides as JSON, e.g. '{\"tracker\": {\"render_size\": 128}}'")
     hf = sub.add_parser("human-fit", help="issue #6: the fit of a long keypoint sequence (GPU machine: --device cuda)")
     hf.add_argument("--inputs", required=True, help="keypoints .npz: read it or, with --prepare-only, write it")

@@ -34,6 +34,12 @@ def _cube_group() -> np.ndarray:
     return np.stack(out)
 
 
+def cube_rotations() -> np.ndarray:
+    """(24, 4) xyzw rotations of the cube group (identity first): the turns that permute and flip
+    an object's axes."""
+    return rot.from_matrix(_cube_group())
+
+
 def symmetries(vertices: np.ndarray, faces: np.ndarray, tolerance: float = 0.01, samples: int = 2000) -> np.ndarray:
     """(S, 4) xyzw rotations R (identity first) with R(mesh) ~= mesh, about the vertices' origin
     (the object frame's centre)."""

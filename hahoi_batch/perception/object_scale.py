@@ -92,12 +92,25 @@ def select_reference_frames(masks: np.ndarray, occluders: np.ndarray | None = No
     return keep[np.unique(pick)]
 
 
+def hidden_pixels(silhouette: np.ndarray, rendered_depth: np.ndarray, masks: np.ndarray, occluders: np.ndarray | None) -> np.ndarray:
+    """(N, H, W) rendered object pixels an occluder hides: not in the observed mask and behind the
+    occluder there. occluders (N, H, W): bool (in front of everything) or depth [m] (0 = none)."""
+    if occluders is None:
+        return np.zeros_like(silhouette)
+    o = np.asarray(occluders)
+    front = o if o.dtype == bool else (o > 0) & (rendered_depth >= o)
+    return silhouette & front & ~masks
+
+
 def score_scales(mesh: ObjectMesh, poses: np.ndarray, intrinsics: np.ndarray, world_to_camera: np.ndarray,
                  width: int, height: int, masks: np.ndarray, depth: np.ndarray | None, scales: np.ndarray,
-                 config: ScaleConfig, device=None, align: Callable | None = None) -> np.ndarray:
+                 config: ScaleConfig, device=None, align: Callable | None = None,
+                 occluders: np.ndarray | None = None) -> np.ndarray:
     """(S, N) frame scores of each scale (module docstring). poses (N, 7) world_from_object
     [x, y, z, qx, qy, qz, qw]; intrinsics (N, 4); world_to_camera (N, 3, 4); align(s, poses) ->
-    the poses (N, 7) at which scale s is scored (default: ``poses``)."""
+    the poses (N, 7) at which scale s is scored (default: ``poses``); occluders (N, H, W) as in
+    ``hidden_pixels``: the rendered pixels they hide count for neither side of the IoU (the masks
+    only show what is seen, so a larger scale would otherwise pay for the hidden part)."""
     from hahoi_batch.geometry.render import RenderMesh, render_silhouettes
 
     masks = np.asarray(masks, bool)
@@ -107,6 +120,7 @@ def score_scales(mesh: ObjectMesh, poses: np.ndarray, intrinsics: np.ndarray, wo
         at = poses if align is None else np.asarray(align(float(s), poses), np.float32)
         r = render_silhouettes(mesh_s, intrinsics, world_to_camera, width, height, at, device=device)
         sil, rdepth = r["silhouette"], r["depth"]
+        sil = sil & ~hidden_pixels(sil, rdepth, masks, occluders)
         inter = (sil & masks).reshape(len(poses), -1).sum(1)
         union = (sil | masks).reshape(len(poses), -1).sum(1)
         iou = inter / np.maximum(union, 1)
@@ -143,21 +157,23 @@ def estimate_scale(mesh: ObjectMesh, poses: np.ndarray, intrinsics: np.ndarray, 
                    width: int, height: int, masks: np.ndarray, depth: np.ndarray | None = None,
                    config: ScaleConfig | None = None,
                    reregister: Callable[[float], np.ndarray] | None = None, device=None,
-                   align: Callable[[float, np.ndarray], np.ndarray] | None = None) -> ScaleEstimate:
+                   align: Callable[[float, np.ndarray], np.ndarray] | None = None,
+                   occluders: np.ndarray | None = None) -> ScaleEstimate:
     """s* of the template ``mesh`` at the reference frames (see the module docstring).
     reregister(s) -> new poses (N, 7) at scale s, called at most once when |s* - 1| is large;
-    align(s, poses) -> the poses (N, 7) at which scale s is scored."""
+    align(s, poses) -> the poses (N, 7) at which scale s is scored; occluders (N, H, W): see
+    ``score_scales``."""
     config = config or ScaleConfig()
     if config.hi <= config.lo:
         raise ValueError(f"scale range [{config.lo}, {config.hi}] is empty")
     scales = np.linspace(config.lo, config.hi, config.steps)
     args = (np.asarray(intrinsics, np.float32), np.asarray(world_to_camera, np.float32), width, height, masks, depth, scales, config)
-    frame = score_scales(mesh, np.asarray(poses, np.float32), *args, device=device, align=align)
+    frame = score_scales(mesh, np.asarray(poses, np.float32), *args, device=device, align=align, occluders=occluders)
     scores = np.median(frame, axis=1)
     best = best_scale(scales, scores, config.refine)
     rereg = False
     if reregister is not None and abs(best - 1.0) > config.reregister_above:
-        frame = score_scales(mesh, np.asarray(reregister(best), np.float32), *args, device=device, align=align)
+        frame = score_scales(mesh, np.asarray(reregister(best), np.float32), *args, device=device, align=align, occluders=occluders)
         scores = np.median(frame, axis=1)
         best, rereg = best_scale(scales, scores, config.refine), True
     return ScaleEstimate(scale=best, scales=scales, scores=scores, frame_scores=frame, reregistered=rereg)

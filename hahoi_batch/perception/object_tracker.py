@@ -501,15 +501,20 @@ class ObjectTracker:
         return best, float(h_best), float(iou_best)
 
     def refine(self, pose, mask, intrinsics, world_to_camera, occluder=None, depth=None,
-               rounds: int | None = None) -> tuple[np.ndarray, float, float]:
+               rounds: int | None = None, extra: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
         """Local render-and-compare search from ``pose`` (7,) on one frame -> (pose (7,), h, iou);
         the arguments are ``update``'s. The selection also weighs the floor and support terms
-        (``set_hands``), not the motion prior. rounds: default ``config.rounds``."""
+        (``set_hands``), not the motion prior. rounds: default ``config.rounds``; extra (k, 7):
+        more starting poses, scored with ``pose`` before the first round (with a depth map, each
+        first moved along its ray to meet it, as ``register`` does)."""
         K = np.asarray(intrinsics, np.float64)
         E = np.asarray(world_to_camera, np.float64)
         pose = np.asarray(pose, np.float64)
+        extra = () if extra is None else np.asarray(extra, np.float64).reshape(-1, 7)
         obs = self._crop(np.asarray(mask, bool), K, E, pose[None], occluder, depth)
-        return self._refine(pose, K, E, obs, self.config.rounds if rounds is None else rounds)
+        if len(extra) and obs.depth is not None and self.config.a_depth > 0:
+            extra = self._depth_matched(extra, K, E, obs)
+        return self._refine(pose, K, E, obs, self.config.rounds if rounds is None else rounds, extra=extra)
 
     def support_cost(self, poses: np.ndarray) -> np.ndarray:
         """(B,) score lost by poses (B, 7) to the floor and support terms (the hands of

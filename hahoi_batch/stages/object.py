@@ -45,7 +45,8 @@ import numpy as np
 from hahoi_batch.geometry import rotations as rot
 from hahoi_batch.perception.object_mesh import PRIMITIVES, load_template, primitive_dims_from_extent, primitive_mesh
 from hahoi_batch.perception.object_tracker import (
-    HEALTHY, INTERPOLATED, REREGISTER, ObjectTracker, TrackResult, depth_gaps, interpolate_frozen, shifted_along_rays,
+    HEALTHY, INTERPOLATED, REREGISTER, ObjectTracker, TrackResult, depth_gaps, interpolate_frozen, rotation_grid,
+    shifted_along_rays,
 )
 from hahoi_batch.stages.object_config import ObjectConfig
 from hahoi_batch.structures import ObjectMesh, ObjectTrack, Trajectory, TRACKER_MODES
@@ -572,7 +573,7 @@ def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H,
         return _refine_reference(scaled, poses, ref, masks, occ, K, E, depth, hands, config)[0]
 
     est = estimate_scale(mesh, result.poses[ref], K[ref], E[ref], W, H, masks[ref], depth[ref], config.scale,
-                         reregister=reregister, device=config.device, align=align)
+                         reregister=reregister, device=config.device, align=align, occluders=np.stack([occ(t) for t in ref]))
     if log:
         log("object scale scores: " + ", ".join(f"{s:.2f}:{m:.3f}" for s, m in zip(est.scales, est.scores)))
     return float(est.scale), bool(est.reregistered)
@@ -581,12 +582,21 @@ def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H,
 def _refine_reference(mesh, poses, ref, masks, occ, K, E, depth, hands, config: ObjectConfig):
     """Poses (N, 7) of the reference frames ``ref`` refined with ``mesh`` (``scale.pose_rounds`` tracker rounds, on
     mask and depth when given) -> (refined poses (N, 7), scores (N,): health minus the floor and
-    support terms)."""
+    support terms). Each also starts from its pose with the object's axes permuted (the 24 turns
+    of the cube group): a mesh of the wrong size was tracked showing whichever face best makes up
+    for it (a 0.8x near-cube turned a third about its diagonal), and a local search does not
+    turn it back at the right size."""
+    from hahoi_batch.geometry.symmetry import cube_rotations
+
+    turns, grid = cube_rotations()[1:], rotation_grid(config.tracker.register_yaws)
     tr = ObjectTracker(mesh, config.tracker.model_copy(update={"rounds": config.scale.pose_rounds}), device=config.device)
     out, scores = np.zeros((len(ref), 7)), np.zeros(len(ref))
     for n, t in enumerate(ref):
         tr.set_hands(hands[t])
-        out[n], h, _ = tr.refine(poses[n], masks[t], K[t], E[t], occ(t), None if depth is None else depth[t])
+        p = np.asarray(poses[n], np.float64)
+        quats = np.vstack([rot.multiply(np.broadcast_to(p[3:], turns.shape), turns), grid])
+        extra = np.column_stack([np.broadcast_to(p[:3], (len(quats), 3)), quats])
+        out[n], h, _ = tr.refine(p, masks[t], K[t], E[t], occ(t), None if depth is None else depth[t], extra=extra)
         scores[n] = h - float(tr.support_cost(out[n])[0])
     return out, scores
 

@@ -95,16 +95,17 @@ def test_precomputed_poses_are_moved_into_the_world(clip, anny, tmp_path):
 
 
 @pytest.mark.slow
-def test_scale_of_an_unscaled_mesh_is_estimated_with_relative_depth(clip, anny, tmp_path):
-    """An image-to-3D mesh comes at an arbitrary scale: here the true box 1.3x too large. A
-    relative depth map (the rendered depth under an unknown affine map, as MoGe-style tools give)
-    is calibrated to the human and drives the paper's estimator."""
+@pytest.mark.parametrize("factor", [1.3, 0.8])
+def test_scale_of_an_unscaled_mesh_is_estimated_with_relative_depth(clip, anny, tmp_path, factor):
+    """An image-to-3D mesh comes at an arbitrary scale: here the true box ``factor`` times too
+    large. A relative depth map (the rendered depth under an unknown affine map, as MoGe-style
+    tools give) is calibrated to the human and drives the paper's estimator."""
     import trimesh
 
     from hahoi_batch.synth.video import load_depth
 
     r, human, traj = clip
-    v = np.asarray(r.sequence.mesh.vertices) * 1.3
+    v = np.asarray(r.sequence.mesh.vertices) * factor
     trimesh.Trimesh(v, r.sequence.mesh.faces).export(tmp_path / "big.ply")
     d = load_depth(r.depth).astype(np.float32)
     np.savez(tmp_path / "relative.npz", depth=np.where(d > 0, 0.4 * d + 0.7, 0).astype(np.float32))
@@ -113,10 +114,11 @@ def test_scale_of_an_unscaled_mesh_is_estimated_with_relative_depth(clip, anny, 
     sc["precomputed"] = {"object_mesh": str(tmp_path / "big.ply"), "masks": str(r.masks), "depth": str(tmp_path / "relative.npz")}
     res = reconstruct_object(r.video, human, anny, sc, ObjectConfig())
     assert res.sources["mesh"] == "precomputed" and res.sources["depth"].startswith("precomputed (affine scale 2.5")
-    # the issue's 5%: s* 0.797 for the true 0.769 (3.6%; the grid alone gave 0.833, 8.3%, with
-    # 2 pose rounds per scale 0.804): the poses tracked at the wrong scale keep a little of its compromise
-    assert abs(res.qc["scale"] * 1.3 - 1) <= 0.05, res.qc["scale"]
-    assert np.median(np.linalg.norm(res.track.pos - traj.object.pos, axis=1)) < 0.03
+    # the issue asks for 5%; measured -0.4% (1.3x) and +0.4% (0.8x). Before each scale was also
+    # scored from turned starting poses, the 0.8x box stayed tracked a third of a turn about its
+    # diagonal (its larger faces shown to make up for its size) and s* stopped 6.6% short
+    assert abs(res.qc["scale"] * factor - 1) <= 0.02, res.qc["scale"]
+    assert np.median(np.linalg.norm(res.track.pos - traj.object.pos, axis=1)) < 0.02
 
 
 def test_no_object_fails_clearly(clip, anny, tmp_path):
