@@ -75,11 +75,20 @@ class Skeleton:
         depth = np.zeros(J, dtype=np.int64)
         for j in range(1, J):
             depth[j] = depth[self.parents[j]] + 1
-        self._levels = [
-            (torch.as_tensor(np.flatnonzero(depth == d), device=self.device),
-             torch.as_tensor(self.parents[depth == d], device=self.device))
-            for d in range(1, int(depth.max()) + 1)
-        ]
+        # Tree levels, each a block of joints whose parents all sit in the block before: forward
+        # kinematics then builds each level from the previous one alone, and one gather at the end
+        # restores the joint order (no full-size copy per level, forwards or backwards).
+        order = np.argsort(depth, kind="stable")
+        position = np.empty(J, dtype=np.int64)
+        position[order] = np.arange(J)
+        starts = np.searchsorted(depth[order], np.arange(int(depth.max()) + 2))
+        self._levels = []
+        for d in range(1, int(depth.max()) + 1):
+            bones = order[starts[d]:starts[d + 1]]
+            parent_in_previous = position[self.parents[bones]] - starts[d - 1]
+            self._levels.append((torch.as_tensor(bones, device=self.device),
+                                 torch.as_tensor(parent_in_previous, device=self.device)))
+        self._unsort = torch.as_tensor(position, device=self.device)
         frozen = set(np.asarray(rig.frozen).tolist())
         self.fitted = np.array([j for j in range(1, J) if j not in frozen])
         k_of = {int(j): k for k, j in enumerate(self.fitted)}
@@ -144,15 +153,13 @@ class Skeleton:
         local = torch.eye(3, dtype=self.dtype, device=self.device).repeat(T, J, 1, 1)
         local = local.index_copy(1, torch.as_tensor(self.fitted, device=self.device), _axis_angle_to_matrix(pose))
         # One tree level at a time: G_c = G_p L_c, x_c = x_p + G_p (rest_c - rest_p).
-        G = torch.zeros((T, J, 3, 3), dtype=self.dtype, device=self.device)
-        X = torch.zeros((T, J, 3), dtype=self.dtype, device=self.device)
-        root = torch.zeros(1, dtype=torch.long, device=self.device)
-        G = G.index_copy(1, root, root_rot[:, None])
-        X = X.index_copy(1, root, root_pos[:, None])
+        Gs, Xs = [root_rot[:, None]], [root_pos[:, None]]
         for bones, parents in self._levels:
-            Gp = G[:, parents]
-            G = G.index_copy(1, bones, Gp @ local[:, bones])
-            X = X.index_copy(1, bones, X[:, parents] + (Gp @ offsets[bones][..., None])[..., 0])
+            Gp = Gs[-1][:, parents]
+            Gs.append(Gp @ local[:, bones])
+            Xs.append(Xs[-1][:, parents] + (Gp @ offsets[bones][..., None])[..., 0])
+        G = torch.cat(Gs, 1)[:, self._unsort]
+        X = torch.cat(Xs, 1)[:, self._unsort]
         bb = torch.as_tensor(self._body_bone, device=self.device)
         body = X[:, bb] + (G[:, bb] @ (rest_b - rest_j[bb])[..., None])[..., 0]
         hj = torch.as_tensor(self._hand_joint, device=self.device)
