@@ -9,7 +9,7 @@ import trimesh
 
 from hahoi_batch.geometry import rotations as rot
 from hahoi_batch.geometry.render import RenderMesh, render_silhouettes
-from hahoi_batch.perception.object_scale import ScaleConfig, best_scale, estimate_scale, select_reference_frames
+from hahoi_batch.perception.object_scale import ScaleConfig, best_scale, estimate_scale, hidden_pixels, select_reference_frames
 from hahoi_batch.structures import ObjectMesh
 
 W, H = 160, 120
@@ -106,3 +106,18 @@ def test_reference_frames_pass_the_quality_gates():
     picked = select_reference_frames(masks, occl, ScaleConfig())
     assert len(picked) == 8 and not set(picked) & {3, 5, 9}
     assert np.all(np.diff(picked) > 0) and picked[-1] - picked[0] >= 15  # spread over the clip
+
+
+def test_hidden_pixels_are_those_behind_the_occluder_and_unseen():
+    sil = np.zeros((1, 4, 4), bool)
+    sil[0, 1:3, 1:3] = True
+    depth = np.where(sil, 2.0, 0.0).astype(np.float32)
+    masks = np.zeros_like(sil)
+    masks[0, 1, 1] = True  # seen: never hidden
+    occ = np.zeros((1, 4, 4), np.float32)
+    occ[0, :, 2] = 1.5  # the person in front of column 2
+    occ[0, 2, 1] = 3.0  # behind the object there: it does not hide it
+    hidden = hidden_pixels(sil, depth, masks, occ)
+    assert hidden.sum() == 2 and hidden[0, 1, 2] and hidden[0, 2, 2]
+    assert hidden_pixels(sil, depth, masks, occ > 0).sum() == 3  # a bool occluder is in front of everything
+    assert not hidden_pixels(sil, depth, masks, None).any()

@@ -248,3 +248,27 @@ def test_register_with_a_depth_map_finds_the_face(scene):
         errs.append(float(rotation_error_deg(pose[3:][None], gt[t][3:][None], sym)[0]))
         assert h > 0.8
     assert max(errs) < 10.0, errs
+
+
+def test_refine_takes_a_better_extra_start_moved_to_the_depth_map(scene):
+    """A pose turned a third about the box's diagonal (a face swap a local search cannot undo)
+    is refined from the extra starts too: the turned-back copy, placed 5 cm off along the ray and
+    moved to meet the depth map first, wins."""
+    from hahoi_batch.geometry.render import RenderMesh
+    from hahoi_batch.geometry.render import render_silhouettes as render
+
+    mesh, E, gt, masks = scene
+    t = 10
+    depth = render(RenderMesh(vertices=mesh.vertices, faces=mesh.faces), K, E, W, H, gt[t][None], device="cpu")["depth"][0]
+    third = rot.from_axis_angle(np.full((1, 3), 2 * np.pi / 3 / np.sqrt(3)))[0]
+    wrong = np.concatenate([gt[t][:3], rot.multiply(gt[t][3:], third)])
+    cam = -E[:, :3].T @ E[:, 3]
+    ray = (gt[t][:3] - cam) / np.linalg.norm(gt[t][:3] - cam)
+    back = np.concatenate([gt[t][:3] + 0.05 * ray, gt[t][3:]])
+    sym = symmetries(mesh.vertices, mesh.faces)
+    tracker = ObjectTracker(mesh, TrackerConfig(seed=1))
+    alone, h_alone, _ = tracker.refine(wrong, masks[t], K, E, depth=depth, rounds=3)
+    pose, h, _ = tracker.refine(wrong, masks[t], K, E, depth=depth, rounds=3, extra=back[None])
+    assert rotation_error_deg(alone[3:][None], gt[t][3:][None], sym)[0] > 30  # the local search alone stays turned
+    assert rotation_error_deg(pose[3:][None], gt[t][3:][None], sym)[0] < 5 and h > h_alone
+    assert np.linalg.norm(pose[:3] - gt[t][:3]) < 0.015
