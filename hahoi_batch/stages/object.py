@@ -582,10 +582,12 @@ def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H,
 def _refine_reference(mesh, poses, ref, masks, occ, K, E, depth, hands, config: ObjectConfig):
     """Poses (N, 7) of the reference frames ``ref`` refined with ``mesh`` (``scale.pose_rounds`` tracker rounds, on
     mask and depth when given) -> (refined poses (N, 7), scores (N,): health minus the floor and
-    support terms). Each also starts from its pose with the object's axes permuted (the 24 turns
-    of the cube group): a mesh of the wrong size was tracked showing whichever face best makes up
-    for it (a 0.8x near-cube turned a third about its diagonal), and a local search does not
-    turn it back at the right size."""
+    support terms). With depth each also starts from turned copies of its pose (the cube group's
+    24 turns and the register's upright grid, each moved to meet the depth map): a mesh of the
+    wrong size was tracked showing whichever face best makes up for it (a 0.8x near-cube turned a
+    third about its diagonal), and a local search does not turn it back at the right size.
+    Without depth the copies cannot be placed, and they made the no-depth estimate worse
+    (1.3x mesh: +11.2% -> +17.3%)."""
     from hahoi_batch.geometry.symmetry import cube_rotations
 
     turns, grid = cube_rotations()[1:], rotation_grid(config.tracker.register_yaws)
@@ -594,8 +596,10 @@ def _refine_reference(mesh, poses, ref, masks, occ, K, E, depth, hands, config: 
     for n, t in enumerate(ref):
         tr.set_hands(hands[t])
         p = np.asarray(poses[n], np.float64)
-        quats = np.vstack([rot.multiply(np.broadcast_to(p[3:], turns.shape), turns), grid])
-        extra = np.column_stack([np.broadcast_to(p[:3], (len(quats), 3)), quats])
+        extra = None
+        if depth is not None:  # the turns act in the object's frame; the grid's rotations are absolute
+            q = np.vstack([rot.multiply(np.broadcast_to(p[3:], turns.shape), turns), grid])
+            extra = np.column_stack([np.broadcast_to(p[:3], (len(q), 3)), q])
         out[n], h, _ = tr.refine(p, masks[t], K[t], E[t], occ(t), None if depth is None else depth[t], extra=extra)
         scores[n] = h - float(tr.support_cost(out[n])[0])
     return out, scores
