@@ -269,7 +269,7 @@ def bench_object(args) -> dict:
                     sc = read_sidecar(r.sidecar)
                     if mode == "exact-masks":
                         sc["precomputed"] = {"masks": str(r.masks)}
-                    if mode == "primitive":
+                    if mode in ("primitive", "unscaled"):
                         sc["object"].pop("template")
                         sc["object"].pop("template_unit", None)
                     factor = 1.0
@@ -279,8 +279,6 @@ def bench_object(args) -> dict:
                         trimesh.Trimesh(np.asarray(seq.mesh.vertices) * factor, seq.mesh.faces).export(mesh_path)
                         d = load_depth(r.depth)
                         np.savez(depth_path, depth=np.where(d > 0, 0.4 * d + 0.7, 0).astype(np.float32))
-                        sc["object"].pop("template")
-                        sc["object"].pop("template_unit", None)
                         sc["precomputed"] = {"object_mesh": str(mesh_path), "depth": str(depth_path)}
                     t0 = time.perf_counter()
                     res = reconstruct_object(r.video, human, body, sc, config, keep_masks=True)

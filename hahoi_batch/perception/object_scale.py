@@ -120,7 +120,8 @@ def score_scales(mesh: ObjectMesh, poses: np.ndarray, intrinsics: np.ndarray, wo
         at = poses if align is None else np.asarray(align(float(s), poses), np.float32)
         r = render_silhouettes(mesh_s, intrinsics, world_to_camera, width, height, at, device=device)
         sil, rdepth = r["silhouette"], r["depth"]
-        sil = sil & ~hidden_pixels(sil, rdepth, masks, occluders)
+        if occluders is not None:
+            sil = sil & ~hidden_pixels(sil, rdepth, masks, occluders)
         inter = (sil & masks).reshape(len(poses), -1).sum(1)
         union = (sil | masks).reshape(len(poses), -1).sum(1)
         iou = inter / np.maximum(union, 1)
