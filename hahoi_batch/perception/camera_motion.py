@@ -1,5 +1,7 @@
 """Camera rotation over a video from the background: corner features outside the person mask,
 tracked frame to frame with pyramidal Lucas-Kanade, and a rotation fitted to their viewing rays.
+The inlier tracks carry on to the next pair (corner detection is most of the cost) and are
+detected afresh when too few survive or every ``redetect_every`` frames.
 
 Hand-held and panning cameras mostly rotate (a few centimetres of translation against metres of
 scene depth), so each frame pair is modelled as a pure rotation: rays ``K^-1 [u, v, 1]`` of
@@ -36,6 +38,9 @@ class CameraMotion:
         self._prev = None
         self._prev_mask = None
         self._scale = 1.0
+        self._tracks = None  # (N, 1, 2) float32 inlier points of the last frame [px of the working image]
+        self._age = 0  # pairs since the tracks were detected
+        self._detected = 0  # how many corners that detection found
         self.rotations_: list[np.ndarray] = []
         self.failed_pairs = 0
         self.inliers: list[int] = []
@@ -66,7 +71,11 @@ class CameraMotion:
 
     def _pair(self, prev: np.ndarray, cur: np.ndarray, mask: np.ndarray) -> np.ndarray:
         c = self.config
-        p0 = cv2.goodFeaturesToTrack(prev, c.max_corners, 0.01, c.min_distance, mask=mask)
+        p0 = self._carried(mask)
+        if p0 is None:
+            p0, self._age = cv2.goodFeaturesToTrack(prev, c.max_corners, 0.01, c.min_distance, mask=mask), 0
+            self._detected = 0 if p0 is None else len(p0)
+        self._tracks, self._age = None, self._age + 1
         if p0 is None or len(p0) < c.min_matches:
             self.failed_pairs += 1
             self.inliers.append(0)
@@ -85,7 +94,22 @@ class CameraMotion:
             self.inliers.append(int(keep.sum()))
             return np.eye(3)
         self.inliers.append(int(keep.sum()))
+        self._tracks = b[keep].reshape(-1, 1, 2).astype(np.float32)
         return _kabsch(self._rays(a[keep]), self._rays(b[keep]))
+
+    def _carried(self, mask: np.ndarray) -> np.ndarray | None:
+        """The last pair's inlier tracks that lie on this frame's background, or None when they are
+        too few or too old to reuse."""
+        c = self.config
+        if self._tracks is None or self._age >= c.redetect_every:
+            return None
+        xy = np.rint(self._tracks.reshape(-1, 2)).astype(int)
+        h, w = mask.shape
+        inside = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
+        on_background = np.zeros(len(xy), bool)
+        on_background[inside] = mask[xy[inside, 1], xy[inside, 0]] > 0
+        kept = self._tracks[on_background]
+        return kept if len(kept) >= max(c.min_matches, c.min_track_share * self._detected) else None
 
     def rotations(self) -> np.ndarray:
         """(T, 3, 3): camera-0 coordinates -> camera-t coordinates."""

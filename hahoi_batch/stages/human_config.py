@@ -55,6 +55,8 @@ class CameraMotionConfig(Strict):
     mask_dilation: float = Field(0.05, ge=0, description="Person mask grown by this share of the image height before features are taken.")
     ransac_px: float = Field(1.5, gt=0, description="RANSAC reprojection threshold [px of the working image].")
     max_side: int = Field(640, ge=64, description="Frames are tracked at most this large (longest side) [px].")
+    redetect_every: int = Field(10, ge=1, description="Corners are detected afresh at least this often [frames]; in between the inlier tracks carry on (1: every frame).")
+    min_track_share: float = Field(0.5, ge=0, le=1, description="Fewer carried tracks than this share of the corners last detected: corners are detected afresh.")
     min_matches: int = Field(12, ge=4, description="Fewer inlier matches: the pair's rotation is taken as identity (and counted).")
     static_below_deg: float = Field(1.0, ge=0, description="A camera that never turns further than this from its first frame is taken as static (tracking drift on a tripod is not worth its noise) [deg].")
 

@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 
 from hahoi_batch.geometry import rotations as rot
 from hahoi_batch.perception.camera_motion import CameraMotion, rotation_angles_deg
+from hahoi_batch.stages.human_config import CameraMotionConfig
 
 W, H = 640, 480
 K = np.array([520.0, 520.0, W / 2, H / 2])
@@ -27,13 +29,17 @@ def _view(scene: np.ndarray, R: np.ndarray) -> np.ndarray:
     return cv2.warpPerspective(scene, Hm, (W, H), borderMode=cv2.BORDER_REFLECT)
 
 
-def test_recovers_known_rotations_with_a_moving_person_masked():
+@pytest.mark.parametrize("redetect_every", [1, 10])
+def test_recovers_known_rotations_with_a_moving_person_masked(redetect_every, monkeypatch):
+    detections = []
+    detect = cv2.goodFeaturesToTrack
+    monkeypatch.setattr(cv2, "goodFeaturesToTrack", lambda *a, **k: detections.append(1) or detect(*a, **k))
     rng = np.random.default_rng(0)
     scene = _scene(rng)
     T = 12
     angles = np.stack([np.linspace(0, 0.03, T), np.linspace(0, -0.02, T), 0.01 * np.sin(np.arange(T))], 1)
     truth = rot.to_matrix(rot.from_axis_angle(angles))
-    cm = CameraMotion(K)
+    cm = CameraMotion(K, CameraMotionConfig(redetect_every=redetect_every))
     for t in range(T):
         frame = _view(scene, truth[t])
         mask = np.zeros((H, W), np.float32)
@@ -46,6 +52,8 @@ def test_recovers_known_rotations_with_a_moving_person_masked():
     err = rotation_angles_deg(np.einsum("tij,tkj->tik", est, truth))
     assert err.max() < 0.15, err  # of up to ~2 degrees of motion
     assert cm.failed_pairs == 0
+    # tracks carried across pairs (the crossing person's pixels dropped as it moves onto them)
+    assert len(detections) == (T - 1 if redetect_every == 1 else 2)
 
 
 def test_static_camera_stays_identity_and_blank_frames_do_not_fail():
