@@ -12,7 +12,7 @@ class FitConfig(Strict):
     """Weights and schedule of the temporal fit (engineering choices; the paper fits with GVHMR,
     which is not available here)."""
 
-    iterations: tuple[int, int, int] = Field((60, 150, 50), description="Adam iterations of stage 1 (root on torso), 2 (all) and 3 (all, shape relinearised).")
+    iterations: tuple[int, int, int] = Field((40, 80, 0), description="Adam iterations of stage 1 (root on torso), 2 (all) and 3 (all, shape relinearised; 0: none). The camera-frame stages stop early: the world refinement after them fixes what monocular depth leaves loose.")
     ik_iterations: int = Field(80, ge=0, description="Adam iterations between stages 1 and 2 that pose the body on the 3D world landmarks alone (a well-conditioned start for deep bends, where 2D alone has local minima).")
     lr: float = Field(0.005, gt=0, description="Adam learning rate (radians / metres / shape units per step, roughly). Adam moves every joint about this far per step: at 0.03 the fit ended jittering around its optimum (PA-MPJPE 43 mm on exact keypoints of a rendered lift; 19 mm at 0.01).")
     w_2d: float = Field(1.0, ge=0, description="2D reprojection term (error in units of the image height).")
@@ -27,7 +27,7 @@ class FitConfig(Strict):
     robust_scale: float = Field(0.02, gt=0, description="Charbonnier scale of the 2D residuals [image heights].")
     min_confidence: float = Field(0.3, ge=0, le=1, description="Body landmarks below this visibility x presence count zero.")
     min_hand_score: float = Field(0.5, ge=0, le=1, description="Hands below this presence score count zero.")
-    world_iterations: int = Field(80, ge=0, description="Adam iterations of the world-frame refinement (ground contact, no foot sliding).")
+    world_iterations: int = Field(220, ge=0, description="Adam iterations of the world-frame refinement (ground contact, no foot sliding). Planted feet hold the body's distance where the camera-frame fit drifts along the viewing rays (deep bends): on the rendered clips, moving 140 of the camera-frame stages' 260 iterations here cut the median world MPJPE from 136 to 114 mm at the same cost.")
     w_ground: float = Field(200.0, ge=0, description="Sole points below the ground, squared [m^2].")
     w_stance: float = Field(20.0, ge=0, description="Sole points in stance: height above the ground squared [m^2].")
     w_skate: float = Field(200.0, ge=0, description="Sole points in stance: horizontal motion between frames squared [m^2].")
