@@ -126,5 +126,6 @@ def test_fit_follows_precomputed_hands(anny, tmp_path):
         _, _, body = fit_world(kp, K, seq.fps, anny, HumanConfig())
         hp = anny.forward(body.shape, body.root_pos, body.joint_rot).hand_pos.astype(np.float64)
         err[name] = float(np.median(np.linalg.norm((hp - hp[:, :, :1]) - gt_rel, axis=-1)))
-    # measured: 16.8 cm without hands (wrist turned, fingers at rest), 1.5 cm with them
-    assert err["hamer"] < 0.3 * err["none"] and err["hamer"] < 0.025, err
+    # measured: 3.2 cm without hands (fingers at rest), 1.2 cm with them (16.8 / 1.5 cm before the world
+    # refinement got most of the iterations)
+    assert err["hamer"] < 0.5 * err["none"] and err["hamer"] < 0.02, err
