@@ -590,17 +590,20 @@ def _refine_reference(mesh, poses, ref, masks, occ, K, E, depth, hands, config: 
     (1.3x mesh: +11.2% -> +17.3%)."""
     from hahoi_batch.geometry.symmetry import cube_rotations
 
-    turns, grid = cube_rotations()[1:], rotation_grid(config.tracker.register_yaws)
+    if depth is not None:
+        turns, grid = cube_rotations()[1:], rotation_grid(config.tracker.register_yaws)
+
+    def turned(p):  # (24 - 1 + grid, 7) starts: the turns act in the object's frame, the grid's rotations are absolute
+        q = np.vstack([rot.multiply(np.broadcast_to(p[3:], turns.shape), turns), grid])
+        return np.column_stack([np.broadcast_to(p[:3], (len(q), 3)), q])
+
     tr = ObjectTracker(mesh, config.tracker.model_copy(update={"rounds": config.scale.pose_rounds}), device=config.device)
     out, scores = np.zeros((len(ref), 7)), np.zeros(len(ref))
     for n, t in enumerate(ref):
         tr.set_hands(hands[t])
         p = np.asarray(poses[n], np.float64)
-        extra = None
-        if depth is not None:  # the turns act in the object's frame; the grid's rotations are absolute
-            q = np.vstack([rot.multiply(np.broadcast_to(p[3:], turns.shape), turns), grid])
-            extra = np.column_stack([np.broadcast_to(p[:3], (len(q), 3)), q])
-        out[n], h, _ = tr.refine(p, masks[t], K[t], E[t], occ(t), None if depth is None else depth[t], extra=extra)
+        out[n], h, _ = tr.refine(p, masks[t], K[t], E[t], occ(t), None if depth is None else depth[t],
+                                 extra=None if depth is None else turned(p))
         scores[n] = h - float(tr.support_cost(out[n])[0])
     return out, scores
 
