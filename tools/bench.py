@@ -174,7 +174,9 @@ def bench_human(args) -> dict:
     """Human stage on rendered synthetic videos (static and hand-held cameras: world MPJPE after
     first-frame alignment, PA-MPJPE, root error, Acc-h against ground truth, with the rendered
     intrinsics) and on the real sample videos when ``../shared/samples`` exists (QC figures).
-    Speed: keypoints and fit milliseconds per frame (medians)."""
+    ``--landmarks exact`` fits the ground truth's exact landmarks as well (``synth.landmarks``), so
+    that the detector's share of the error shows. Speed: keypoints and fit milliseconds per frame
+    (medians, embedded detector only)."""
     import statistics
 
     import numpy as np
@@ -182,8 +184,9 @@ def bench_human(args) -> dict:
     from hahoi_batch.bodies import load_body
     from hahoi_batch.fitting.metrics import human_metrics, main_joint_indices
     from hahoi_batch.stages.human import reconstruct_human
+    from hahoi_batch.synth.landmarks import ExactKeypoints
     from hahoi_batch.synth.motion import SynthSpec, generate
-    from hahoi_batch.synth.video import render_sequence
+    from hahoi_batch.synth.video import load_masks, render_sequence
 
     body = load_body("anny")
     main = main_joint_indices(body)
@@ -197,15 +200,18 @@ def bench_human(args) -> dict:
                 rendered = render_sequence(seq, body, Path(tmp) / camera, size=(640, 480), camera=camera, ground_truth=False)
                 gt = rendered.sequence.trajectories["kinematic"]
                 K = np.asarray(gt.camera.intrinsics[0], np.float64)
-                res = reconstruct_human(rendered.video, body, intrinsics=K)
-                row = {"sequence": seq.sequence_id, "camera": camera, "frames": len(res.times),
-                       **{k2: round(v, 1) for k2, v in human_metrics(res.body.joint_pos[:, main], gt.body.joint_pos[:, main], seq.fps).items()},
-                       "reproj_frac": round(res.qc["reproj_median_frac"], 4), "below_ground_m": round(res.qc["below_ground_max_m"], 3),
-                       "keypoints_ms": round(res.timings["keypoints_ms_per_frame"], 1), "fit_ms": round(res.timings["fit_ms_per_frame"], 1)}
-                print("partial " + json.dumps(row), flush=True)
-                result["synthetic"].append(row)
-                kp_ms.append(res.timings["keypoints_ms_per_frame"])
-                fit_ms.append(res.timings["fit_ms_per_frame"])
+                for source in args.landmarks:
+                    detector = None if source == "mediapipe" else ExactKeypoints(body, gt, load_masks(rendered.masks)["person"])
+                    res = reconstruct_human(rendered.video, body, intrinsics=K, detector=detector)
+                    row = {"sequence": seq.sequence_id, "camera": camera, "landmarks": source, "frames": len(res.times),
+                           **{k2: round(v, 1) for k2, v in human_metrics(res.body.joint_pos[:, main], gt.body.joint_pos[:, main], seq.fps).items()},
+                           "reproj_frac": round(res.qc["reproj_median_frac"], 4), "below_ground_m": round(res.qc["below_ground_max_m"], 3),
+                           "keypoints_ms": round(res.timings["keypoints_ms_per_frame"], 1), "fit_ms": round(res.timings["fit_ms_per_frame"], 1)}
+                    print("partial " + json.dumps(row), flush=True)
+                    result["synthetic"].append(row)
+                    if source == "mediapipe":
+                        kp_ms.append(res.timings["keypoints_ms_per_frame"])
+                        fit_ms.append(res.timings["fit_ms_per_frame"])
     samples = Path(__file__).resolve().parents[1].parent / "shared" / "samples"
     for video in sorted(samples.glob("*.mp4")) if samples.is_dir() else []:
         res = reconstruct_human(video, body)
@@ -216,9 +222,11 @@ def bench_human(args) -> dict:
         kp_ms.append(res.timings["keypoints_ms_per_frame"])
         fit_ms.append(res.timings["fit_ms_per_frame"])
     for camera in args.cameras:
-        rows = [r for r in result["synthetic"] if r["camera"] == camera]
-        if rows:
-            result[f"median_{camera}"] = {k: statistics.median(r[k] for r in rows) for k in ("w_mpjpe_mm", "pa_mpjpe_mm", "root_error_mm", "accel_mm_s2")}
+        for source in args.landmarks:
+            rows = [r for r in result["synthetic"] if r["camera"] == camera and r["landmarks"] == source]
+            if rows:
+                key = f"median_{camera}" if source == "mediapipe" else f"median_{camera}_{source}"
+                result[key] = {k: statistics.median(r[k] for r in rows) for k in ("w_mpjpe_mm", "pa_mpjpe_mm", "root_error_mm", "accel_mm_s2")}
     if kp_ms:
         total = [a + b for a, b in zip(kp_ms, fit_ms)]
         result["speed"] = {"keypoints_ms_median": round(statistics.median(kp_ms), 1), "fit_ms_median": round(statistics.median(fit_ms), 1),
@@ -793,6 +801,9 @@ def main() -> None:
     hu.add_argument("--frames", type=int, default=90, help="frames of each synthetic sequence")
     hu.add_argument("--motions", nargs="+", default=["lift/box", "carry/box", "push/box", "sit/chair"], help="synthetic motion/object pairs")
     hu.add_argument("--cameras", nargs="+", default=["static", "handheld"], help="synthetic camera kinds")
+    hu.add_argument("--landmarks", nargs="+", default=["mediapipe"], choices=["mediapipe", "exact"],
+                    help="keypoint sources fitted: the embedded detector and/or the exact landmarks of the ground truth "
+                         "(synth.landmarks: the fit's own error, without the detector's)")
     ob = sub.add_parser("object")
     ob.add_argument("--frames", type=int, default=60, help="frames of each synthetic sequence")
     ob.add_argument("--size", default="320x240", help="rendered video size WxH")

@@ -11,11 +11,12 @@ import torch
 
 from hahoi_batch.fitting.fit import _axis_angle_to_matrix
 from hahoi_batch.fitting.metrics import human_metrics, main_joint_indices
-from hahoi_batch.fitting.skeleton import BODY_POINTS, POINT, Skeleton
+from hahoi_batch.fitting.skeleton import POINT, Skeleton
 from hahoi_batch.fitting.world import FOOT_POINTS, WorldConfig, estimate_world
 from hahoi_batch.geometry import rotations as rot
 from hahoi_batch.perception.mediapipe import SequenceKeypoints
 from hahoi_batch.stages.human import HumanConfig, fit_world, intrinsics_prior
+from hahoi_batch.synth.landmarks import exact_keypoints
 
 
 @pytest.fixture(scope="module")
@@ -64,54 +65,34 @@ def _camera(pitch_deg: float, distance: float = 3.5):
     return R, -R @ centre
 
 
-def _keypoints(body_model, skeleton, body, fps, R, t, K, W, H) -> SequenceKeypoints:
+def _keypoints(body_model, body, fps, R, t, K, W, H) -> SequenceKeypoints:
     """Exact detections of ``body`` (shape, root_pos, joint_rot) seen by camera (R, t), K."""
-    posed = body_model.forward(body.shape, body.root_pos, body.joint_rot, with_vertices=True)
-    pts = np.einsum("kv,tvd->tkd", skeleton._body_weights, posed.vertices.astype(np.float64))
-    T = pts.shape[0]
-    cam = pts @ R.T + t
-    hands = posed.hand_pos.astype(np.float64) @ R.T + t
-    proj = lambda x: np.stack([K[0] * x[..., 0] / x[..., 2] + K[2], K[1] * x[..., 1] / x[..., 2] + K[3]], -1)  # noqa: E731
-    lm = np.full((T, 33, 3), np.nan, np.float32)
-    lm[:, BODY_POINTS, :2] = proj(cam)
-    vis = np.zeros((T, 33), np.float32)
-    vis[:, BODY_POINTS] = 1.0
-    world = np.full((T, 33, 3), np.nan, np.float32)
-    hips = [POINT["left_hip"], POINT["right_hip"]]
-    world[:, BODY_POINTS] = cam - cam[:, hips].mean(1, keepdims=True)
-    hl = np.zeros((T, 2, 21, 3), np.float32)
-    hl[..., :2] = proj(hands)
-    return SequenceKeypoints(
-        width=W, height=H, times=np.arange(T) / fps, present=np.ones(T, bool), pose_score=np.ones(T, np.float32),
-        detected=np.zeros(T, bool), landmarks=lm, visibility=vis, presence=vis.copy(), world_landmarks=world,
-        hand_present=np.ones((T, 2), bool), hand_score=np.ones((T, 2), np.float32), handedness=np.ones((T, 2), np.float32),
-        hand_landmarks=hl, hand_world_landmarks=(hands - hands[:, :, :1]).astype(np.float32),
-        hand_source=np.ones((T, 2), np.int8), pose_roi=np.zeros((T, 4), np.float32), hand_rois=np.zeros((T, 2, 4), np.float32),
-    )
+    T = len(body.root_pos)
+    return exact_keypoints(body_model, body.shape, body.root_pos, body.joint_rot, np.concatenate([R, t[:, None]], 1),
+                           K, W, H, np.arange(T) / fps)
 
 
 @pytest.mark.parametrize("motion,obj", [("lift", "box"), ("carry", "box")])
 def test_fit_recovers_motion_and_gravity(anny, motion, obj):
     """Exact keypoints of a synthetic clip seen by a camera pitched 15 degrees down: the fit
     reprojects within 1% of the image height, finds the world's up axis within a few degrees of
-    gravity and keeps the feet on the ground. The 3D accuracy bounds are regression guards at
-    today's level (PA-MPJPE ~55-70 mm here, above the 50 mm target: deep squats are
-    under-flexed), not the targets."""
+    gravity and keeps the feet on the ground. Without detector error the fit is well inside the
+    issue's targets (measured PA-MPJPE 16 / 8 mm, world MPJPE 23 / 10 mm for lift / carry); the
+    bounds leave room for the platform's arithmetic."""
     from hahoi_batch.synth.motion import SynthSpec, generate
 
     seq = generate(SynthSpec.from_dict({"seed": 5, "motion": motion, "object": obj, "frames": 45}), anny)
     W, H = 640, 480
     K = intrinsics_prior(W, H, 60.0)
     R, t = _camera(15.0)
-    skeleton = Skeleton(anny)
-    kp = _keypoints(anny, skeleton, seq.trajectories["kinematic"].body, seq.fps, R, t, K, W, H)
+    kp = _keypoints(anny, seq.trajectories["kinematic"].body, seq.fps, R, t, K, W, H)
     config = HumanConfig()
     fit, frame, body = fit_world(kp, K, seq.fps, anny, config)
     gt = seq.trajectories["kinematic"].body
     main = main_joint_indices(anny)
     m = human_metrics(body.joint_pos[:, main], gt.joint_pos[:, main], seq.fps)
-    assert m["pa_mpjpe_mm"] < 90, m
-    assert m["w_mpjpe_mm"] < 300, m
+    assert m["pa_mpjpe_mm"] < 30, m
+    assert m["w_mpjpe_mm"] < 50, m
     assert np.nanmedian(fit.reproj_px) < 0.01 * H
     # gravity: world up in camera coordinates vs the true one (R maps world z to camera)
     up_true = R @ np.array([0.0, 0.0, 1.0])
@@ -181,7 +162,7 @@ def test_fit_of_an_smplx_body(smplx_body):
     skeleton = Skeleton(body)
     assert np.allclose(skeleton._body_weights, rig.landmark_weights)
     truth = SimpleNamespace(shape=shape, root_pos=root, joint_rot=joint_rot)
-    kp = _keypoints(body, skeleton, truth, 30.0, R, t, K, W, H)
+    kp = _keypoints(body, truth, 30.0, R, t, K, W, H)
     fit, frame, track = fit_world(kp, K, 30.0, body, HumanConfig())
     assert np.nanmedian(fit.reproj_px) < 0.005 * H
     main = [body.joint_index(n) for n in ("pelvis", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle",
