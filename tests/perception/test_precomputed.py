@@ -77,7 +77,6 @@ def test_two_d_only_fit_on_exact_keypoints(anny, tmp_path):
     """Exact projections of a synthetic carry written as COCO-WholeBody: the 2D-only fit
     reprojects within 1% of the image height and stays within a regression bound in 3D."""
     from hahoi_batch.fitting.metrics import human_metrics, main_joint_indices
-    from hahoi_batch.fitting.skeleton import Skeleton
     from hahoi_batch.stages.human import HumanConfig, fit_world, intrinsics_prior
     from hahoi_batch.synth.motion import SynthSpec, generate
     from tests.fitting.test_fit import _camera, _keypoints
@@ -85,7 +84,7 @@ def test_two_d_only_fit_on_exact_keypoints(anny, tmp_path):
     seq = generate(SynthSpec.from_dict({"seed": 5, "motion": "carry", "object": "box", "frames": 30}), anny)
     K = intrinsics_prior(640, 480, 60.0)
     R, t = _camera(10.0)
-    full = _keypoints(anny, Skeleton(anny), seq.trajectories["kinematic"].body, seq.fps, R, t, K, 640, 480)
+    full = _keypoints(anny, seq.trajectories["kinematic"].body, seq.fps, R, t, K, 640, 480)
     coco = [BODY_LANDMARKS.index(n) for n in _COCO17]
     feet = [BODY_LANDMARKS.index(n) for n in ("left_foot_index", "left_foot_index", "left_heel",
                                                "right_foot_index", "right_foot_index", "right_heel")]

@@ -100,7 +100,6 @@ def test_fit_follows_precomputed_hands(anny, tmp_path):
     """Exact body keypoints of a synthetic clip without hands leave the hands unfitted; the same
     with exact HaMeR-style hands (2D and 3D from the ground truth) fits them to the truth
     (median wrist-relative error of the 21 hand points)."""
-    from hahoi_batch.fitting.skeleton import Skeleton
     from hahoi_batch.stages.human import HumanConfig, fit_world, intrinsics_prior
     from hahoi_batch.synth.motion import SynthSpec, generate
     from tests.fitting.test_fit import _camera, _keypoints
@@ -109,7 +108,7 @@ def test_fit_follows_precomputed_hands(anny, tmp_path):
     W, H = 640, 480
     K = intrinsics_prior(W, H, 60.0)
     R, t = _camera(15.0)
-    exact = _keypoints(anny, Skeleton(anny), seq.trajectories["kinematic"].body, seq.fps, R, t, K, W, H)
+    exact = _keypoints(anny, seq.trajectories["kinematic"].body, seq.fps, R, t, K, W, H)
     bare = apply_hands(exact, load_hamer_hands(_write(tmp_path / "one.json", [{"frame_index": 0, "hands": [_hand(True)]}]), 20, W, H))
     bare.hand_present[:] = False  # no hands at all (the one written above only makes a valid file)
     frames = []
