@@ -80,7 +80,7 @@ class ExactKeypoints:
     def __init__(self, body_model, trajectory, person_masks: np.ndarray | None = None):
         b, cam = trajectory.body, trajectory.camera
         self.keypoints = exact_keypoints(body_model, b.shape, b.root_pos, b.joint_rot, cam.world_to_camera,
-                                         cam.intrinsics, cam.width, cam.height, np.arange(len(b.root_pos)))
+                                         cam.intrinsics, cam.width, cam.height, trajectory.source_time)
         self.masks = person_masks
         self._t = 0
 

@@ -21,13 +21,15 @@ def rendered(anny, tmp_path_factory):
 
 
 def test_exact_keypoints_project_the_fit_points(anny, rendered):
-    """The hips' 2D landmarks are the projections of their world points, world landmarks are
-    hip-centred, and the person mask comes from the rendered masks."""
+    """The left hip's 2D landmark lies on the rendered person, world landmarks are hip-centred,
+    the person mask comes from the rendered masks, and frames of the wrong size or past the end
+    are refused."""
     from hahoi_batch.synth.video import load_masks
 
     gt = rendered.sequence.trajectories["kinematic"]
     masks = load_masks(rendered.masks)["person"]
     det = ExactKeypoints(anny, gt, masks)
+    assert np.allclose(det.keypoints.times, gt.source_time)
     f = det.process(np.zeros((240, 320, 3), np.uint8))
     assert f.present and f.mask is not None and f.mask.shape == (240, 320)
     hips = f.world_landmarks[[23, 24]]
