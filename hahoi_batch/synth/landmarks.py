@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from hahoi_batch.bodies.base import FIT_LANDMARKS
-from hahoi_batch.perception.mediapipe import BODY_LANDMARKS, NUM_BODY, FrameKeypoints, SequenceKeypoints
+from hahoi_batch.fitting.skeleton import BODY_POINTS, POINT
+from hahoi_batch.perception.mediapipe import NUM_BODY, FrameKeypoints, SequenceKeypoints
+from hahoi_batch.structures import Camera
+from hahoi_batch.synth.cameras import project
 
-_POINTS = np.array([BODY_LANDMARKS.index(n) for n in FIT_LANDMARKS])
-_HIPS = [FIT_LANDMARKS.index("left_hip"), FIT_LANDMARKS.index("right_hip")]
+_POINTS = np.array(BODY_POINTS)
+_HIPS = [POINT["left_hip"], POINT["right_hip"]]
 
 
 def exact_keypoints(body_model, shape, root_pos, joint_rot, world_to_camera, intrinsics, width: int, height: int,
@@ -34,27 +36,21 @@ def exact_keypoints(body_model, shape, root_pos, joint_rot, world_to_camera, int
     T = len(posed.joints)
     E = np.broadcast_to(np.asarray(world_to_camera, np.float64), (T, 3, 4))
     K = np.broadcast_to(np.asarray(intrinsics, np.float64), (T, 4))
-
-    def to_cam(x):  # (T, ..., 3) world -> camera
-        return np.einsum("tij,t...j->t...i", E[:, :, :3], x) + E[:, :, 3].reshape(T, *([1] * (x.ndim - 2)), 3)
-
-    def project(x):  # (T, ..., 3) camera -> (T, ..., 2) pixels
-        k = K.reshape(T, *([1] * (x.ndim - 2)), 4)
-        z = x[..., 2]
-        return np.stack([k[..., 0] * x[..., 0] / z + k[..., 2], k[..., 1] * x[..., 1] / z + k[..., 3]], -1)
-
+    camera = Camera(intrinsics=K, world_to_camera=E, width=int(width), height=int(height))
     weights = np.asarray(body_model.fit_rig().landmark_weights, np.float64)
-    body = to_cam(np.einsum("kv,tvd->tkd", weights, posed.vertices.astype(np.float64)))
-    hands = to_cam(posed.hand_pos.astype(np.float64))
+    body_w = np.einsum("kv,tvd->tkd", weights, posed.vertices.astype(np.float64))  # (T, 21, 3) world
+    hands_w = posed.hand_pos.astype(np.float64).reshape(T, 42, 3)
+    body = np.einsum("tij,tnj->tni", E[:, :, :3], body_w) + E[:, None, :, 3]  # camera axes
+    hands = (np.einsum("tij,tnj->tni", E[:, :, :3], hands_w) + E[:, None, :, 3]).reshape(T, 2, 21, 3)
     landmarks = np.full((T, NUM_BODY, 3), np.nan, np.float32)
-    landmarks[:, _POINTS, :2] = project(body)
+    landmarks[:, _POINTS, :2] = project(body_w, camera)[0]
     landmarks[:, _POINTS, 2] = (body[..., 2] - body[:, _HIPS, 2].mean(1, keepdims=True)) * K[:, None, 0] / body[..., 2]
     visibility = np.zeros((T, NUM_BODY), np.float32)
     visibility[:, _POINTS] = 1.0
     world = np.full((T, NUM_BODY, 3), np.nan, np.float32)
     world[:, _POINTS] = body - body[:, _HIPS].mean(1, keepdims=True)
     hand_2d = np.zeros((T, 2, 21, 3), np.float32)
-    hand_2d[..., :2] = project(hands)
+    hand_2d[..., :2] = project(hands_w, camera)[0].reshape(T, 2, 21, 2)
     ones = np.ones((T, 2), np.float32)
     return SequenceKeypoints(
         width=int(width), height=int(height), times=np.asarray(times, np.float64), present=np.ones(T, bool),
@@ -81,7 +77,8 @@ class ExactKeypoints:
         b, cam = trajectory.body, trajectory.camera
         self.keypoints = exact_keypoints(body_model, b.shape, b.root_pos, b.joint_rot, cam.world_to_camera,
                                          cam.intrinsics, cam.width, cam.height, trajectory.source_time)
-        self.masks = person_masks
+        if person_masks is not None:  # stored as the detector's masks are: probability x 255
+            self.keypoints.masks = np.asarray(person_masks, bool).astype(np.uint8) * 255
         self._t = 0
 
     def reset(self) -> None:
@@ -96,8 +93,4 @@ class ExactKeypoints:
             raise ValueError(f"exact keypoints: frame of {frame_rgb_uint8.shape[1]}x{frame_rgb_uint8.shape[0]} px, "
                              f"the camera renders {kp.width}x{kp.height}")
         self._t += 1
-        arrays = {name: getattr(kp, name)[t].copy() for name in ("landmarks", "visibility", "presence", "world_landmarks",
-                  "hand_present", "hand_score", "handedness", "hand_landmarks", "hand_world_landmarks", "hand_source",
-                  "pose_roi", "hand_rois")}
-        mask = None if self.masks is None else self.masks[t].astype(np.float32)
-        return FrameKeypoints(present=True, width=kp.width, height=kp.height, pose_score=1.0, mask=mask, **arrays)
+        return kp.frame(t)
