@@ -37,6 +37,10 @@
 #   call 3: carry [".relay3", ".relay4", ".relay5"]
 #           command: FIT_TIMEOUT=200 TRACK_TIMEOUT=180 CPU_FIT_TIMEOUT=120 bash tools/device_stages.sh
 #   (optional) call 4: carry [".relay3"]  command: BENCH_TIMEOUT=480 TRAIN_SECONDS=100 TRAIN_SEQUENCES=2 bash tools/device_physics.sh
+# Two calls instead of three (what the fit and the tracker need fits one carry once the physics wheels stay behind):
+#   .relay10 = .relay2's warpso.zst.part.ab + pydantic-*.whl (no newton / mujoco / pyopengl: the stages do not import them)
+#   call 1: as above; call 2: carry [".relay10", ".relay3", ".relay4", ".relay5"] (~63 MB with the working tree)
+#           command: mkdir -p /root/stash && cp .relay10/* /root/stash/ && FIT_TIMEOUT=200 TRACK_TIMEOUT=150 bash tools/device_stages.sh
 # Tracker only, the new tree against an older one side by side (.relay9/old/hahoi_batch: git archive <commit> hahoi_batch
 # | tar x -C .relay9/old), after calls 1 and 2: carry [".relay3", ".relay4", ".relay5", ".relay9"]
 #   command: OLD_TREE=.relay9/old TRACK_TIMEOUT=120 bash tools/device_stages.sh track-only
