@@ -41,6 +41,12 @@
 #   .relay10 = .relay2's warpso.zst.part.ab + pydantic-*.whl (no newton / mujoco / pyopengl: the stages do not import them)
 #   call 1: as above; call 2: carry [".relay10", ".relay3", ".relay4", ".relay5"] (~63 MB with the working tree)
 #           command: mkdir -p /root/stash && cp .relay10/* /root/stash/ && FIT_TIMEOUT=200 TRACK_TIMEOUT=150 bash tools/device_stages.sh
+# Or fit first, tracker second, so that the first call measures something on its own (each start may be refused):
+#   .relay11 = .relay3's warp_py.tar.zst, zstandard-*.whl and assemble.py
+#   call 1: carry [".relay10", ".relay11", ".relay4", ".relay5", ".relay8"] (~62 MB)
+#           command: mkdir -p /root/stash && cp .relay10/* .relay11/* .relay8/* /root/stash/ && cp -r .relay5 /root/stash/relay5
+#                    && FIT_TIMEOUT=200 bash tools/device_stages.sh fit-only
+#   call 2: carry [".relay1"]  command: cp .relay1/* /root/stash/ && INPUTS=/root/stash/relay5 TRACK_TIMEOUT=150 bash tools/device_stages.sh track-only
 # Tracker only, the new tree against an older one side by side (.relay9/old/hahoi_batch: git archive <commit> hahoi_batch
 # | tar x -C .relay9/old), after calls 1 and 2: carry [".relay3", ".relay4", ".relay5", ".relay9"]
 #   command: OLD_TREE=.relay9/old TRACK_TIMEOUT=120 bash tools/device_stages.sh track-only
@@ -56,6 +62,7 @@
 # cuda / cuda:0; cpu for a dry run elsewhere). Keep the call under 600 s.
 set -o pipefail
 OUT=${OUT:-/tmp/out}
+INPUTS=${INPUTS:-.relay5}  # the prepared inputs (a copy under /root/stash when a later call no longer carries .relay5)
 mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1
 
@@ -79,8 +86,8 @@ fi
 if [ "$1" = fit-only ]; then
   python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .relay8/*.whl 2>&1 | grep -v "already exists"
 elif [ ! -f /tmp/site/warp/bin/warp.so ]; then
-  find .relay3 -maxdepth 1 -type f -exec cp {} /root/stash/ \; || exit 1
-  python3 .relay3/assemble.py /root/stash /tmp/site || exit 1
+  if [ -d .relay3 ]; then find .relay3 -maxdepth 1 -type f -exec cp {} /root/stash/ \; || exit 1; fi
+  python3 /root/stash/assemble.py /root/stash /tmp/site || exit 1
 fi
 for w in .relay6/*.whl .relay7/*.whl; do  # contingency wheels, when carried
   [ -f "$w" ] && python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site "$w"
@@ -89,7 +96,7 @@ done
 if [ ! -d /tmp/annymin/site/anny ]; then
   mkdir -p /tmp/annymin && python3 -c "import tarfile; tarfile.open('.relay4/anny.tar.xz').extractall('/tmp/annymin')" || exit 1
 fi
-python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/annymin/site .relay4/roma-*.whl 2>&1 | grep -v "already exists"
+[ -d /tmp/annymin/site/roma ] || python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/annymin/site .relay4/roma-*.whl
 export PYTHONPATH=/tmp/annymin/site:/tmp/site:$PWD ANNY_CACHE_DIR=/tmp/annymin/cache
 if [ "$1" = fit-only ]; then
   python3 -c "import torch, anny, roma, pydantic, cv2, scipy; print('torch', torch.__version__, 'cuda', torch.cuda.is_available(), 'cv2', cv2.__version__)" || exit 1
@@ -100,7 +107,7 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 
 # 3. issue #6: the fit of 1,500 frames on CUDA (an untimed 100-frame fit first)
 if [ "$1" != track-only ]; then
-  timeout "${FIT_TIMEOUT:-240}" python3 tools/bench.py human-fit --inputs .relay5/human_fit.npz --device "${FIT_DEVICE:-cuda}" \
+  timeout "${FIT_TIMEOUT:-240}" python3 tools/bench.py human-fit --inputs "$INPUTS/human_fit.npz" --device "${FIT_DEVICE:-cuda}" \
       --frames "${FIT_FRAMES:-1500}" --warmup-frames 100 --repeats "${FIT_REPEATS:-2}" 2>&1 | tee "$OUT/human_fit.log"
   echo "human-fit exit ${PIPESTATUS[0]}"
 fi
@@ -114,7 +121,7 @@ for run in 1 2; do
     tree=; config=()
     [ "$label" = old ] && tree=$OLD_TREE
     [ "$label" = cfg ] && config=(--config "$TRACK_CONFIG")
-    PYTHONPATH=${tree:+$PWD/$tree:}$PYTHONPATH timeout "${TRACK_TIMEOUT:-200}" python3 tools/bench.py object-track --inputs .relay5/object \
+    PYTHONPATH=${tree:+$PWD/$tree:}$PYTHONPATH timeout "${TRACK_TIMEOUT:-200}" python3 tools/bench.py object-track --inputs "$INPUTS/object" \
         --device "${TRACK_DEVICE:-cuda:0}" --warmup 10 "${config[@]}" 2>&1 | grep -v -e '^Module ' | tee "$OUT/object_track_${label}_$run.log" | tail -1
     echo "object-track $label run $run exit ${PIPESTATUS[0]}"
   done
@@ -123,7 +130,7 @@ done
 
 # 5. (optional) the same fit on this machine's CPU cores, for comparison
 if [ "${CPU_FIT_TIMEOUT:-0}" -gt 0 ]; then
-  timeout "$CPU_FIT_TIMEOUT" python3 tools/bench.py human-fit --inputs .relay5/human_fit.npz --device cpu \
+  timeout "$CPU_FIT_TIMEOUT" python3 tools/bench.py human-fit --inputs "$INPUTS/human_fit.npz" --device cpu \
       --frames "${FIT_FRAMES:-1500}" 2>&1 | tee "$OUT/human_fit_cpu.log"
   echo "human-fit cpu exit ${PIPESTATUS[0]}"
 fi
