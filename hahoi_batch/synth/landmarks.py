@@ -38,26 +38,29 @@ def exact_keypoints(body_model, shape, root_pos, joint_rot, world_to_camera, int
     K = np.broadcast_to(np.asarray(intrinsics, np.float64), (T, 4))
     camera = Camera(intrinsics=K, world_to_camera=E, width=int(width), height=int(height))
     weights = np.asarray(body_model.fit_rig().landmark_weights, np.float64)
-    body_w = np.einsum("kv,tvd->tkd", weights, posed.vertices.astype(np.float64))  # (T, 21, 3) world
-    hands_w = posed.hand_pos.astype(np.float64).reshape(T, 42, 3)
-    body = np.einsum("tij,tnj->tni", E[:, :, :3], body_w) + E[:, None, :, 3]  # camera axes
-    hands = (np.einsum("tij,tnj->tni", E[:, :, :3], hands_w) + E[:, None, :, 3]).reshape(T, 2, 21, 3)
+    body = np.einsum("kv,tvd->tkd", weights, posed.vertices.astype(np.float64))  # (T, 21, 3) world
+    hands = posed.hand_pos.astype(np.float64).reshape(T, 2, 21, 3)
+    uv, z = project(np.concatenate([body, hands.reshape(T, 42, 3)], 1), camera)  # one projection of all 63 points
+    R = E[:, :, :3]  # (T, 3, 3): relative points need the rotation only
+    hips = body[:, _HIPS].mean(1, keepdims=True)
     landmarks = np.full((T, NUM_BODY, 3), np.nan, np.float32)
-    landmarks[:, _POINTS, :2] = project(body_w, camera)[0]
-    landmarks[:, _POINTS, 2] = (body[..., 2] - body[:, _HIPS, 2].mean(1, keepdims=True)) * K[:, None, 0] / body[..., 2]
+    landmarks[:, _POINTS, :2] = uv[:, :21]
+    zb = z[:, :21]
+    landmarks[:, _POINTS, 2] = (zb - zb[:, _HIPS].mean(1, keepdims=True)) * K[:, None, 0] / zb
     visibility = np.zeros((T, NUM_BODY), np.float32)
     visibility[:, _POINTS] = 1.0
     world = np.full((T, NUM_BODY, 3), np.nan, np.float32)
-    world[:, _POINTS] = body - body[:, _HIPS].mean(1, keepdims=True)
+    world[:, _POINTS] = np.einsum("tij,tnj->tni", R, body - hips)  # hip-centred, camera axes
     hand_2d = np.zeros((T, 2, 21, 3), np.float32)
-    hand_2d[..., :2] = project(hands_w, camera)[0].reshape(T, 2, 21, 2)
+    hand_2d[..., :2] = uv[:, 21:].reshape(T, 2, 21, 2)
     ones = np.ones((T, 2), np.float32)
     return SequenceKeypoints(
         width=int(width), height=int(height), times=np.asarray(times, np.float64), present=np.ones(T, bool),
         pose_score=np.ones(T, np.float32), detected=np.zeros(T, bool), landmarks=landmarks, visibility=visibility,
         presence=visibility.copy(), world_landmarks=world, hand_present=np.ones((T, 2), bool), hand_score=ones,
         handedness=np.tile(np.array([0.0, 1.0], np.float32), (T, 1)), hand_landmarks=hand_2d,
-        hand_world_landmarks=(hands - hands[:, :, :1]).astype(np.float32), hand_source=np.ones((T, 2), np.int8),
+        hand_world_landmarks=np.einsum("tij,tnkj->tnki", R, hands - hands[:, :, :1]).astype(np.float32),
+        hand_source=np.ones((T, 2), np.int8),
         pose_roi=np.full((T, 4), np.nan, np.float32), hand_rois=np.full((T, 2, 4), np.nan, np.float32),
     )
 
