@@ -629,6 +629,21 @@ def bench_object_track(args) -> dict:
         result["track_fps_median"] = statistics.median(r["track_fps"] for r in result["rows"])
         frames = sum(r["frames"] for r in result["rows"])
         result["track_fps_overall"] = round(frames / sum(r["track_s"] for r in result["rows"]), 2)
+    if args.profile and dirs:
+        # after the timed runs, so that the profiler's overhead stays out of track_fps
+        import cProfile
+        import io
+        import pstats
+
+        z, meta, human, sc = load_case(dirs[-1])
+        prof = cProfile.Profile()
+        prof.enable()
+        reconstruct_object(dirs[-1] / "video.mp4", human, body, sc, config)
+        wp.synchronize_device(args.device)
+        prof.disable()
+        buf = io.StringIO()
+        pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(args.profile)
+        print(f"profile of {meta['case']} ({len(human.times)} frames), by own time:\n" + buf.getvalue(), flush=True)
     result["target_fps"] = 30.0
     return result
 
@@ -836,6 +851,7 @@ def main() -> None:
     ot.add_argument("--cases", type=int, default=0, help="only the first N cases (0: all)")
     ot.add_argument("--warmup", type=int, default=0, help="untimed tracked frames of the first case first (kernel compilation)")
     ot.add_argument("--config", help="ObjectConfig overrides as JSON")
+    ot.add_argument("--profile", type=int, default=0, help="after timing, profile the last case once and print its N costliest functions (0: no)")
     ot.add_argument("--skinning", default="auto", choices=["auto", "default", "lbs"], help="Anny skinning (auto: torch LBS where Warp has no CPU compiler)")
     args = p.parse_args()
     if args.bench == "physics" and args.prepare_only and not args.problems:

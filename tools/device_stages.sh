@@ -57,7 +57,8 @@
 #   carry [".relay4", ".relay5", ".relay8"]  command: FIT_TIMEOUT=200 bash tools/device_stages.sh fit-only
 # Results: the JSON lines of the output (the last line of each bench) and $OUT/human_fit.log, $OUT/object_track_{new,old}_{1,2}.log
 # ("partial ..." lines as each part finishes), $OUT/human_fit_cpu.log with CPU_FIT_TIMEOUT > 0.
-# Knobs: FIT_TIMEOUT (s, default 240), TRACK_TIMEOUT (s, default 200), CPU_FIT_TIMEOUT (s, 0 = skip the fit on
+# Knobs: FIT_TIMEOUT (s, default 240), TRACK_TIMEOUT (s, default 200), TRACK_PROFILE (N > 0: after the new tree's first
+# timed run, profile its last case and log the N costliest functions), CPU_FIT_TIMEOUT (s, 0 = skip the fit on
 # the machine's CPU cores), FIT_FRAMES (default 1500), FIT_REPEATS (default 2), FIT_DEVICE / TRACK_DEVICE (default
 # cuda / cuda:0; cpu for a dry run elsewhere). Keep the call under 600 s.
 set -o pipefail
@@ -121,6 +122,7 @@ for run in 1 2; do
     tree=; config=()
     [ "$label" = old ] && tree=$OLD_TREE
     [ "$label" = cfg ] && config=(--config "$TRACK_CONFIG")
+    [ "$label" = new ] && [ "$run" = 1 ] && [ "${TRACK_PROFILE:-0}" -gt 0 ] && config+=(--profile "$TRACK_PROFILE")
     PYTHONPATH=${tree:+$PWD/$tree:}$PYTHONPATH timeout "${TRACK_TIMEOUT:-200}" python3 tools/bench.py object-track --inputs "$INPUTS/object" \
         --device "${TRACK_DEVICE:-cuda:0}" --warmup 10 "${config[@]}" 2>&1 | grep -v -e '^Module ' | tee "$OUT/object_track_${label}_$run.log" | tail -1
     echo "object-track $label run $run exit ${PIPESTATUS[0]}"
