@@ -352,6 +352,11 @@ class HOIEnv:
         self.hand_contact[ids] = 0.0
         self.frame[ids] = f
         self.episode_step[ids] = 0
+        # The solver's per-world warm start (and applied forces) belong to the episode that ended: a
+        # reset world starts cold, so that an episode does not depend on the one before it.
+        mask = torch.zeros(self.num_envs + 1, dtype=torch.bool, device=self.torch_device)
+        mask[ids] = True
+        self.solver.reset(self.state, wp.from_torch(mask, dtype=wp.bool), flags=0)
         newton.eval_fk(self.model, self.state.joint_q, self.state.joint_qd, self.state)
         return self.observations()
 
