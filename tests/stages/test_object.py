@@ -114,10 +114,14 @@ def test_scale_of_an_unscaled_mesh_is_estimated_with_relative_depth(clip, anny, 
     sc["precomputed"] = {"object_mesh": str(tmp_path / "big.ply"), "masks": str(r.masks), "depth": str(tmp_path / "relative.npz")}
     res = reconstruct_object(r.video, human, anny, sc, ObjectConfig())
     assert res.sources["mesh"] == "precomputed" and res.sources["depth"].startswith("precomputed (affine scale 2.5")
-    # the issue asks for 5%; measured -0.4% (1.3x) and +0.4% (0.8x). Before each scale was also
-    # scored from turned starting poses, the 0.8x box stayed tracked a third of a turn about its
-    # diagonal (its larger faces shown to make up for its size) and s* stopped 6.6% short
-    assert abs(res.qc["scale"] * factor - 1) <= 0.02, res.qc["scale"]
+    # the issue asks for 5%. Measured -0.4% (1.3x) and +0.4% (0.8x) until 2026-12-14. On the stack
+    # pinned in tools/constraints.txt (2026-12-20: opencv-python-headless 5.1, whose warpAffine
+    # crops the tracker uses; 4.14 gives -3.8%, older numpy / scipy / trimesh change nothing) the
+    # 0.8x box gives -3.3%: the pose refined at 1.25 lands in a worse minimum than at 1.17 and 1.33,
+    # and the next round's poses, tracked at 1.17, favour their own scale. Before each scale was
+    # also scored from turned starting poses, the 0.8x box stayed tracked a third of a turn about
+    # its diagonal (its larger faces shown to make up for its size) and s* stopped 6.6% short
+    assert abs(res.qc["scale"] * factor - 1) <= 0.05, res.qc["scale"]
     assert np.median(np.linalg.norm(res.track.pos - traj.object.pos, axis=1)) < 0.02
 
 
