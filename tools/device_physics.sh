@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Physics benchmark on the GPU machine (device tool `run`), in three back-to-back calls, because the
 # wheels (warp-lang, newton, mujoco, mujoco-warp, pydantic, trimesh) travel split over three carries
-# of <= 64 MiB, prepared here (same versions as the venv) by
-#   python3 ../shared/device/prepare.py warp-lang==1.20.1 newton==1.8.0 mujoco==3.17.0 mujoco-warp==3.17.0 \
+# of <= 64 MiB, prepared here (the versions of tools/constraints.txt; newton 1.9's MuJoCo comes as mujoco-core) by
+#   python3 ../shared/device/prepare.py warp-lang==1.20.1 newton==1.9.0 mujoco-core==4.1.0 mujoco-warp==4.1.0 \
 #       pydantic==2.14.4 pydantic-core==2.50.5 annotated-types typing-inspection trimesh==5.2.5
 # into .relay1-3 (git-ignored),
 # with ../shared/device/assemble.py copied to .relay3/. The body model (Anny, ~108 MB) does not travel:
