@@ -178,16 +178,23 @@ def interpolate_frozen(poses: np.ndarray, frozen: np.ndarray) -> np.ndarray:
 # --- geometry helpers -------------------------------------------------------------------------
 
 
-def _perturb(pose: np.ndarray, n: int, sigma_t: float, sigma_r: float, ray: np.ndarray, rng) -> np.ndarray:
-    """(n, 7) poses around ``pose``: translation N(0, sigma_t^2) plus an extra 2 sigma_t along the
-    unit viewing ray (depth is the least constrained direction), rotation by a random axis-angle
-    of spread sigma_r [rad] applied in the world frame."""
-    dt = rng.normal(0.0, sigma_t, (n, 3)) + rng.normal(0.0, 2.0 * sigma_t, (n, 1)) * ray
-    dq = rot.from_axis_angle(rng.normal(0.0, sigma_r, (n, 3)))
-    out = np.empty((n, 7))
-    out[:, :3] = pose[:3] + dt
-    out[:, 3:] = rot.normalize(rot.multiply(dq, np.broadcast_to(pose[3:], (n, 4))))
-    return out
+def _perturb(poses: np.ndarray, n: int, sigma_t: float, sigma_r: float, rays: np.ndarray, rng) -> np.ndarray:
+    """(k * n, 7) poses, n around each of poses (k, 7): translation N(0, sigma_t^2) plus an extra
+    2 sigma_t along the pose's unit viewing ray (rays (k, 3); depth is the least constrained
+    direction), rotation by a random axis-angle of spread sigma_r [rad] applied in the world frame.
+    The draws are made pose by pose (the stream of one pose at a time), the rest in one batch."""
+    poses = np.asarray(poses, np.float64).reshape(-1, 7)
+    rays = np.asarray(rays, np.float64).reshape(-1, 3)
+    k = len(poses)
+    dt = np.empty((k, n, 3))
+    aa = np.empty((k, n, 3))
+    for i in range(k):
+        dt[i] = rng.normal(0.0, sigma_t, (n, 3)) + rng.normal(0.0, 2.0 * sigma_t, (n, 1)) * rays[i]
+        aa[i] = rng.normal(0.0, sigma_r, (n, 3))
+    out = np.empty((k, n, 7))
+    out[..., :3] = poses[:, None, :3] + dt
+    out[..., 3:] = rot.normalize(rot.multiply(rot.from_axis_angle(aa), np.broadcast_to(poses[:, None, 3:], (k, n, 4))))
+    return out.reshape(k * n, 7)
 
 
 def rotation_grid(yaws: int) -> np.ndarray:
@@ -397,18 +404,17 @@ class ObjectTracker:
     def _physics_cost(self, poses: np.ndarray) -> np.ndarray:
         """(B,) score lost to the floor and support terms (module docstring)."""
         c = self.config
-        low = _world_points(poses, self.floor_points)[..., 2].min(1)
+        R = rot.to_matrix(poses[:, 3:])  # (B, 3, 3) world_from_object
+        low = (R[:, 2] @ self.floor_points.T).min(1) + poses[:, 2]  # lowest world z of the floor points
         cost = c.floor_penalty * 100.0 * np.maximum(0.0, -low)
         if self.hands is not None and len(self.hands) and c.support_penalty > 0:
-            R = rot.to_matrix(poses[:, 3:])  # hand points into each hypothesis's object frame
-            local = np.einsum("bji,bnj->bni", R, self.hands[None] - poses[:, None, :3])
+            local = (self.hands[None] - poses[:, None, :3]) @ R  # hand points in each hypothesis's object frame
             gap_hand = np.sqrt(_nearest_sq(local.reshape(-1, 3), self.surface).reshape(len(poses), -1).min(1))
             gap = np.minimum(np.abs(low), gap_hand)
             cost = cost + c.support_penalty * 100.0 * np.maximum(0.0, gap - c.support_tolerance)
         if self._held and c.grasp_penalty > 0:
-            R = rot.to_matrix(poses[:, 3:])
             for _, centre, anchor in self._held:
-                slide = np.linalg.norm(np.einsum("bji,bj->bi", R, centre[None] - poses[:, :3]) - anchor, axis=1)
+                slide = np.linalg.norm(((centre[None] - poses[:, :3])[:, None] @ R)[:, 0] - anchor, axis=1)
                 cost = cost + c.grasp_penalty * 100.0 * np.maximum(0.0, slide - c.grasp_tolerance)
         return cost
 
@@ -488,11 +494,10 @@ class ObjectTracker:
             pool.sort(key=lambda e: -e[0])
             pool = pool[: c.elites]
             per = max(1, c.hypotheses // len(pool))
-            hyp = []
-            for _, _, _, p in pool:
-                ray = p[:3] - cam
-                hyp.append(_perturb(p, per, st, sr, ray / max(np.linalg.norm(ray), 1e-9), self.rng))
-            hyp = np.vstack(hyp)
+            centres = np.stack([e[3] for e in pool])
+            rays = centres[:, :3] - cam
+            rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-9)
+            hyp = _perturb(centres, per, st, sr, rays, self.rng)
             h, iou, score = self._score(hyp, K, E, obs)
             score = score - self._motion_cost(hyp, anchor)
             pool += [(score[i], h[i], iou[i], hyp[i]) for i in range(len(hyp))]
