@@ -493,6 +493,64 @@ def bench_human_fit(args) -> dict:
     return result
 
 
+class _TrackerHostTime:
+    """``--host-time``: per tracked frame, the time of ``ObjectTracker.update`` and the part of it
+    inside ``wp.launch``. On Warp's CPU device a launch returns when its kernel is done, so the
+    difference is the host work that a GPU cannot hide (a GPU frame takes at least that long).
+    ``kernel_overlap``: count IoU pixels by the Warp kernel as the tracker does on a GPU (on the
+    CPU it would use numpy), so that the host work is the GPU path's. Patches the class while active."""
+
+    def __init__(self, kernel_overlap: bool):
+        self.kernel_overlap = kernel_overlap
+        self.update_s = self.launch_s = 0.0
+        self.frames = 0
+        self.inside = False
+
+    def __enter__(self):
+        import warp as wp
+
+        from hahoi_batch.perception import object_tracker as ot
+
+        self._wp, self._cls = wp, ot.ObjectTracker
+        self._launch, self._update, self._init = wp.launch, ot.ObjectTracker.update, ot.ObjectTracker.__init__
+        timer, launch, update, init = self, wp.launch, self._update, self._init
+
+        def timed_launch(*a, **k):
+            if not timer.inside:  # e.g. the body occluder's renders
+                return launch(*a, **k)
+            t0 = time.perf_counter()
+            try:
+                return launch(*a, **k)
+            finally:
+                timer.launch_s += time.perf_counter() - t0
+
+        def timed_update(tracker, *a, **k):
+            t0 = time.perf_counter()
+            timer.inside = True
+            try:
+                return update(tracker, *a, **k)
+            finally:
+                timer.inside = False
+                timer.update_s += time.perf_counter() - t0
+                timer.frames += 1
+
+        def patched_init(tracker, *a, **k):
+            init(tracker, *a, **k)
+            if timer.kernel_overlap:
+                tracker.overlap_on_device = True
+
+        wp.launch, self._cls.update, self._cls.__init__ = timed_launch, timed_update, patched_init
+        return self
+
+    def __exit__(self, *exc):
+        self._wp.launch, self._cls.update, self._cls.__init__ = self._launch, self._update, self._init
+
+    def summary(self) -> dict:
+        n = max(self.frames, 1)
+        return {"frames": self.frames, "kernel_overlap": self.kernel_overlap, "update_ms": round(1000 * self.update_s / n, 2),
+                "launch_ms": round(1000 * self.launch_s / n, 2), "host_ms": round(1000 * (self.update_s - self.launch_s) / n, 2)}
+
+
 def bench_object_track(args) -> dict:
     """Issue #7: the object stage's tracker on rendered synthetic videos at ``--size`` with the
     ground-truth human as the anchor and the renderer's masks as precomputed masks (the
@@ -606,11 +664,16 @@ def bench_object_track(args) -> dict:
         wp.synchronize_device(args.device)
         result["warmup"] = {"frames": n, "s": round(time.perf_counter() - t0, 2)}
         print("partial " + json.dumps(result["warmup"]), flush=True)
+    host = _TrackerHostTime(kernel_overlap=not dev.is_cuda) if args.host_time else None
     for d in dirs:
         z, meta, human, sc = load_case(d)
         T = len(human.times)
         t0 = time.perf_counter()
-        res = reconstruct_object(d / "video.mp4", human, body, sc, config)
+        if host:
+            with host:
+                res = reconstruct_object(d / "video.mp4", human, body, sc, config)
+        else:
+            res = reconstruct_object(d / "video.mp4", human, body, sc, config)
         wp.synchronize_device(args.device)
         wall = time.perf_counter() - t0
         gt_pos, gt_quat = z["gt.pos"].astype(np.float64), z["gt.quat"].astype(np.float64)
@@ -625,6 +688,8 @@ def bench_object_track(args) -> dict:
                "interpolated": round(res.qc["interpolated_share"], 3)}
         print("partial " + json.dumps(row), flush=True)
         result["rows"].append(row)
+    if host:
+        result["host_time"] = host.summary()
     if result["rows"]:
         result["track_fps_median"] = statistics.median(r["track_fps"] for r in result["rows"])
         frames = sum(r["frames"] for r in result["rows"])
@@ -853,6 +918,8 @@ def main() -> None:
     ot.add_argument("--config", help="ObjectConfig overrides as JSON")
     ot.add_argument("--profile", type=int, default=0, help="after timing, profile the last case once and print its N costliest functions (0: no)")
     ot.add_argument("--skinning", default="auto", choices=["auto", "default", "lbs"], help="Anny skinning (auto: torch LBS where Warp has no CPU compiler)")
+    ot.add_argument("--host-time", action="store_true", help="per frame: tracker update vs time inside wp.launch (on --device cpu "
+                    "the rest is the host work a GPU cannot hide; IoU counts by kernel, as on a GPU)")
     args = p.parse_args()
     if args.bench == "physics" and args.prepare_only and not args.problems:
         p.error("--prepare-only needs --problems FILE")
