@@ -182,7 +182,7 @@ def _perturb(poses: np.ndarray, n: int, sigma_t: float, sigma_r: float, rays: np
     """(k * n, 7) poses, n around each of poses (k, 7): translation N(0, sigma_t^2) plus an extra
     2 sigma_t along the pose's unit viewing ray (rays (k, 3); depth is the least constrained
     direction), rotation by a random axis-angle of spread sigma_r [rad] applied in the world frame.
-    The draws are made pose by pose (the stream of one pose at a time), the rest in one batch."""
+    The random draws go pose by pose (the stream of perturbing each pose alone), the arithmetic in one batch."""
     poses = np.asarray(poses, np.float64).reshape(-1, 7)
     rays = np.asarray(rays, np.float64).reshape(-1, 3)
     k = len(poses)

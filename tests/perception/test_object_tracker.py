@@ -12,7 +12,7 @@ from hahoi_batch.geometry.render import box_mesh
 from hahoi_batch.geometry.symmetry import rotation_error_deg, symmetries
 from hahoi_batch.perception.object_tracker import (
     DEGRADED, HEALTHY, INTERPOLATED, REREGISTER, ModeMachine, ObjectTracker, TrackerConfig, interpolate_frozen,
-    rotation_grid, track,
+    _perturb, rotation_grid, track,
 )
 from hahoi_batch.structures import ObjectMesh
 
@@ -83,6 +83,24 @@ def test_rotation_grid_covers_the_six_faces_up():
     faces = {tuple(np.round(u).astype(int)) for u in ups}
     assert len(faces) == 6
 
+
+
+def test_perturb_batches_like_one_pose_at_a_time():
+    """The batched perturbation equals perturbing each pose alone from the same random stream
+    (the reference: the per-pose formula written out), so batching changes no pose."""
+    rng = np.random.default_rng(3)
+    poses = np.column_stack([rng.normal(0, 1, (3, 3)), rot.normalize(rng.normal(0, 1, (3, 4)))])
+    rays = rng.normal(0, 1, (3, 3))
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    got = _perturb(poses, 5, 0.02, 0.1, rays, np.random.default_rng(7))
+    ref, r = [], np.random.default_rng(7)
+    for p, ray in zip(poses, rays):
+        dt = r.normal(0.0, 0.02, (5, 3)) + r.normal(0.0, 0.04, (5, 1)) * ray
+        dq = rot.from_axis_angle(r.normal(0.0, 0.1, (5, 3)))
+        ref.append(np.column_stack([p[:3] + dt, rot.normalize(rot.multiply(dq, np.broadcast_to(p[3:], (5, 4))))]))
+    assert got.shape == (15, 7)
+    np.testing.assert_array_equal(got, np.vstack(ref))
+    assert np.allclose(np.linalg.norm(got[:, 3:], axis=1), 1.0) and (got[:, 6] >= 0).all()
 
 # --- rendered tracking --------------------------------------------------------------------------
 
