@@ -18,6 +18,7 @@ figures into docs/benchmarks.md with the date and command.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import json
 import os
@@ -512,8 +513,8 @@ class _TrackerHostTime:
         from hahoi_batch.perception import object_tracker as ot
 
         self._wp, self._cls = wp, ot.ObjectTracker
-        self._launch, self._update, self._init = wp.launch, ot.ObjectTracker.update, ot.ObjectTracker.__init__
-        timer, launch, update, init = self, wp.launch, self._update, self._init
+        self._launch, self._update, self._init = launch, update, init = wp.launch, ot.ObjectTracker.update, ot.ObjectTracker.__init__
+        timer = self
 
         def timed_launch(*a, **k):
             if not timer.inside:  # e.g. the body occluder's renders
@@ -669,10 +670,7 @@ def bench_object_track(args) -> dict:
         z, meta, human, sc = load_case(d)
         T = len(human.times)
         t0 = time.perf_counter()
-        if host:
-            with host:
-                res = reconstruct_object(d / "video.mp4", human, body, sc, config)
-        else:
+        with host or contextlib.nullcontext():
             res = reconstruct_object(d / "video.mp4", human, body, sc, config)
         wp.synchronize_device(args.device)
         wall = time.perf_counter() - t0

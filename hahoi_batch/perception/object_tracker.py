@@ -212,6 +212,12 @@ def _world_points(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.einsum("bij,pj->bpi", R, points) + poses[:, None, :3]
 
 
+def _lowest_z(R: np.ndarray, z: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(B,) lowest world z [m] of object-frame points (P, 3) under rotations R (B, 3, 3) and
+    heights z (B,): only the matrices' z rows are needed."""
+    return (R[:, 2] @ points.T).min(1) + z
+
+
 def _nearest_sq(points: np.ndarray, targets: np.ndarray) -> np.ndarray:
     """(N,) squared distance [m^2] from each of points (N, 3) to its nearest of targets (M, 3),
     as |p|^2 - 2 p.q + |q|^2 from one float32 matrix product (no (N, M, 3) temporary; object-frame
@@ -405,7 +411,7 @@ class ObjectTracker:
         """(B,) score lost to the floor and support terms (module docstring)."""
         c = self.config
         R = rot.to_matrix(poses[:, 3:])  # (B, 3, 3) world_from_object
-        low = (R[:, 2] @ self.floor_points.T).min(1) + poses[:, 2]  # lowest world z of the floor points
+        low = _lowest_z(R, poses[:, 2], self.floor_points)
         cost = c.floor_penalty * 100.0 * np.maximum(0.0, -low)
         if self.hands is not None and len(self.hands) and c.support_penalty > 0:
             local = (self.hands[None] - poses[:, None, :3]) @ R  # hand points in each hypothesis's object frame
@@ -572,7 +578,7 @@ class ObjectTracker:
         if depth_hint:
             cand.append(np.column_stack([np.broadcast_to(cam + float(depth_hint) * ray, (n, 3)), quats]))
         # floor: lowest point at z = 0 (the centre's height above its lowest point, per rotation)
-        low = _world_points(np.column_stack([np.zeros((n, 3)), quats]), self.floor_points)[..., 2].min(1)
+        low = _lowest_z(rot.to_matrix(quats), np.zeros(n), self.floor_points)
         if abs(ray[2]) > 1e-6:
             d_floor = (-low - cam[2]) / ray[2]
             ok = d_floor > 0.1
