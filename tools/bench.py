@@ -513,7 +513,8 @@ class _TrackerHostTime:
         from hahoi_batch.perception import object_tracker as ot
 
         self._wp, self._cls = wp, ot.ObjectTracker
-        self._launch, self._update, self._init = launch, update, init = wp.launch, ot.ObjectTracker.update, ot.ObjectTracker.__init__
+        launch, update, init = wp.launch, ot.ObjectTracker.update, ot.ObjectTracker.__init__
+        self._originals = (launch, update, init)  # put back by __exit__
         timer = self
 
         def timed_launch(*a, **k):
@@ -544,7 +545,7 @@ class _TrackerHostTime:
         return self
 
     def __exit__(self, *exc):
-        self._wp.launch, self._cls.update, self._cls.__init__ = self._launch, self._update, self._init
+        self._wp.launch, self._cls.update, self._cls.__init__ = self._originals
 
     def summary(self) -> dict:
         n = max(self.frames, 1)

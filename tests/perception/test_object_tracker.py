@@ -84,7 +84,6 @@ def test_rotation_grid_covers_the_six_faces_up():
     assert len(faces) == 6
 
 
-
 def test_perturb_batches_like_one_pose_at_a_time():
     """The batched perturbation equals perturbing each pose alone from the same random stream
     (the reference: the per-pose formula written out), so batching changes no pose."""
