@@ -130,6 +130,44 @@ class Trajectory:
         return int(self.frame_index.shape[0])
 
 
+SIMULATION_STATUS = ("success", "failed", "infeasible")
+"""``Simulation.status``: the rollout tracked the whole reference; it met a failure criterion
+(body / object error, fallen root); the reference could not be simulated at all."""
+
+
+@dataclass
+class Simulation:
+    """What the physics stage simulated for one sequence: enough to replay tau_phys exactly.
+
+    status: one of ``SIMULATION_STATUS``; reason: why the sequence is not simulation-ready (None on
+    success); controller / engine: e.g. ``mpc`` / ``mujoco`` or ``ppo`` / ``newton``;
+    model_mjb: (n,) uint8, the compiled MuJoCo model (``mujoco.MjModel.from_binary_path``; written
+    by ``mujoco_version``), humanoid + object hulls + ground, empty where none was built;
+    mjcf: the humanoid's MJCF (without actuators; PD gains are in the model); control_fps [Hz]
+    and substeps: one PD target per control step, held for ``substeps`` physics steps of
+    ``1 / (control_fps * substeps)`` s; initial_state: (nstate,) float64 ``mjSTATE_FULLPHYSICS``
+    state at the first frame; controls: (Tc - 1, D) PD targets [rad] of the D hinges (actuator
+    order), empty when not recorded; settings: the simulation settings as plain values.
+    """
+
+    status: str
+    reason: str | None
+    controller: str
+    engine: str
+    mujoco_version: str = ""
+    model_mjb: np.ndarray = field(default_factory=lambda: np.zeros(0, np.uint8))
+    mjcf: str = ""
+    control_fps: float = 30.0
+    substeps: int = 1
+    initial_state: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    controls: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def sim_ready(self) -> bool:
+        return self.status == "success"
+
+
 @dataclass
 class Sequence:
     """Everything the dataset stores of one converted sequence.
@@ -148,6 +186,12 @@ class Sequence:
     qc: dict[str, float | bool | int | None] = field(default_factory=dict)
     config_hash: str = ""
     code_version: str = ""
+    simulation: Simulation | None = None
+
+    @property
+    def sim_ready(self) -> bool:
+        """A physics trajectory that tracked the whole reference exists (the USD scene animates it)."""
+        return self.simulation is not None and self.simulation.sim_ready and "physics" in self.trajectories
 
     @property
     def num_frames(self) -> int:

@@ -512,6 +512,14 @@ class _Feet:
             (t0, t1, self.rig.placement(centre_xy, yaw, side), float(yaw), lift)
         )
 
+    def swinging(self, t: np.ndarray) -> np.ndarray:
+        """(T, 2) bool: foot s is in the air at times t (T,)."""
+        out = np.zeros((len(t), 2), dtype=bool)
+        for s in (0, 1):
+            for t0, t1, *_ in self.steps[s]:
+                out[:, s] |= (t > t0) & (t < t1)
+        return out
+
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Ankle targets (T, 2, 3) and foot yaw (T, 2) at times t (T,)."""
         ankle = np.zeros((len(t), 2, 3))
@@ -558,6 +566,34 @@ def _walk(feet: _Feet, t0: float, t1: float, yaw: float, step: float, first: int
     return (n - 1) * step
 
 
+def _balanced_xy(ankle_xy: np.ndarray, swinging: np.ndarray, height: float, fps: float) -> np.ndarray:
+    """(T, 2) horizontal path of the body's centre of mass that keeps the zero-moment point on the
+    feet: over the stance foot while the other swings, moving across in double support.
+
+    The zero-moment point follows the ankles (the planted one in single support, their mean in
+    double support, smoothed over 0.2 s so that it moves across continuously); the centre of mass
+    x then follows the linear inverted pendulum x - (h / g) x'' = zmp, solved as a boundary-value
+    problem (x = zmp at both ends). Without this sway a walking reference puts its weight between
+    the feet while standing on one of them: it falls in simulation whatever the controller does.
+    ankle_xy: (T, 2, 2) ankle positions [m]; swinging: (T, 2) bool; height: pendulum height [m]."""
+    T = len(ankle_xy)
+    single = swinging.any(axis=1) & ~swinging.all(axis=1)
+    stance = np.where(swinging[:, :1], ankle_xy[:, 1], ankle_xy[:, 0])
+    zmp = np.where(single[:, None], stance, ankle_xy.mean(axis=1))
+    zmp = _smooth(zmp, max(1, int(round(0.2 * fps))))
+    if T < 3 or not single.any():
+        return zmp
+    from scipy.linalg import solve_banded
+
+    a = height / 9.81 * fps**2
+    ab = np.zeros((3, T))
+    ab[0, 2:] = -a  # super-diagonal (interior rows)
+    ab[1, :] = 1.0 + 2.0 * a
+    ab[2, :-2] = -a  # sub-diagonal (interior rows)
+    ab[1, 0] = ab[1, -1] = 1.0  # boundary rows: x = zmp
+    return solve_banded((1, 1), ab, zmp)
+
+
 def _plan(rig: _Rig, t: np.ndarray, fps: float, feet: _Feet, keys: dict) -> _Plan:
     """Assemble a plan: pelvis above the (smoothed) feet plus keyed offsets and channels.
 
@@ -573,7 +609,7 @@ def _plan(rig: _Rig, t: np.ndarray, fps: float, feet: _Feet, keys: dict) -> _Pla
     window = max(1, int(round(0.5 * fps)))
     yaw = _smooth(foot_yaw.mean(axis=1), window)
     stance_mid = rot.rotate(_qz(yaw), np.append(rig.stance.mean(0), 0.0))[:, :2]
-    root_xy = _smooth(ankle[:, :, :2].mean(axis=1), window) - stance_mid
+    root_xy = _balanced_xy(ankle[:, :, :2], feet.swinging(t), rig.stand_height, fps) - stance_mid
     root_xy = root_xy - _forward(yaw)[:, :2] * channel("back")[:, None]
     return _Plan(
         root_xy=root_xy,
@@ -625,6 +661,12 @@ class _Part:
         return outside + np.minimum(q.max(axis=-1), 0.0)
 
 
+OBJECT_MASS = {"box": 4.0, "cylinder": 3.0, "chair": 5.0}
+"""Ground-truth masses [kg] of the synthetic objects: a filled cardboard box, a bucket, a light
+chair. (Solid at the default density of unknown objects they would weigh 10-25 kg, more than a
+person lifts by squeezing the sides.)"""
+
+
 @dataclass
 class _Object:
     """An object as primitives in its canonical frame (origin at the centre of mass)."""
@@ -655,6 +697,7 @@ class _Object:
             scale=1.0,
             category=self.category,
             hulls=hulls,
+            mass=OBJECT_MASS.get(self.category),
         )
 
     @property

@@ -128,12 +128,42 @@ class PPOConfig(Strict):
     seed: int = Field(0, ge=0, description="Seed of network initialisation and action sampling.")
 
 
+class FeedForwardConfig(Strict):
+    """Feed-forward PD targets from contact-aware inverse dynamics of the reference
+    (``inverse.feed_forward``), the nominal controls of the ``mpc`` controller."""
+
+    enabled: bool = Field(True, description="Add the inverse-dynamics torques and the PD damping compensation to the reference targets (off: nominal = q_ref).")
+    contact_margin: float = Field(0.01, ge=0, le=0.05, description="Geoms closer than this [m] in the reference may carry contact force.")
+    friction: float = Field(0.8, gt=0, description="Friction-pyramid coefficient of the planned contact forces (kept below the simulated friction for margin).")
+    regularization: float = Field(1e-3, ge=0, description="Weight of the squared contact forces (in body weights) against the force balance.")
+
+
+class MPCConfig(Strict):
+    """Receding-horizon predictive sampling over residual PD targets on MuJoCo's C engine (the
+    ``mpc`` controller, ``mpc.track``): each control step rolls out ``samples`` perturbations of
+    the current plan for ``horizon`` control steps from the simulated state, keeps the cheapest and
+    applies its first step (MuJoCo MPC's predictive sampling)."""
+
+    samples: int = Field(48, ge=1, description="Rollouts per control step (the current plan is one of them).")
+    horizon: int = Field(15, ge=1, description="Planning horizon [control steps] (0.5 s at 30 Hz).")
+    knots: int = Field(3, ge=1, description="Spline knots of a perturbation over the horizon (linear in between): fewer = smoother, lower-dimensional search.")
+    noise_body: float = Field(0.05, ge=0, description="Standard deviation [rad] of the residual perturbation of trunk and leg hinges.")
+    noise_arms: float = Field(0.05, ge=0, description="Standard deviation [rad] of the residual perturbation of neck, head, clavicle, arm and wrist hinges (fingers, thumbs and toes follow the nominal).")
+    max_residual: float = Field(0.5, gt=0, description="Residuals are clipped to +-max_residual [rad] around the nominal targets.")
+    w_body: float = Field(1.0, ge=0, description="Cost weight of the mean squared link position error [1/m^2].")
+    w_root: float = Field(10.0, ge=0, description="Cost weight of the root position error [1/m^2] plus root orientation error (1 - <q, q_ref>^2).")
+    w_object: float = Field(1.0, ge=0, description="Cost weight of the squared object position error [1/m^2].")
+    threads: int = Field(2, ge=1, description="Threads of ``mujoco.rollout`` (match the task's CPUs).")
+    seed: int = Field(0, ge=0, description="Seed of the perturbations.")
+
+
 class TerminationConfig(Strict):
     """Early termination and physics success (InterMimic / CLoSD criteria, DESIGN section 6)."""
 
     max_body_error: float = Field(0.5, gt=0, description="Fail when the mean body position error exceeds this [m].")
     max_object_error: float = Field(0.5, gt=0, description="Fail when the object position error exceeds this [m].")
     min_root_height: float = Field(0.15, ge=0, description="Fail when the root (pelvis) falls below this height [m].")
+    max_initial_penetration: float = Field(0.03, gt=0, description="A reference whose first frame puts the humanoid deeper than this [m] into the floor or the object cannot be simulated (not simulation-ready, not retried).")
 
 
 class ContactSensingConfig(Strict):
@@ -143,9 +173,13 @@ class ContactSensingConfig(Strict):
 
 
 class PhysicsConfig(StageConfig):
-    """Physics stage: humanoid from body shape + object hulls -> residual PD controller trained with
-    PPO over many parallel Newton worlds -> one rollout (tau_phys)."""
+    """Physics stage: humanoid from body shape + object hulls -> residual PD controller -> one
+    rollout (tau_phys). ``controller`` picks the method: ``ppo`` (the paper's: a policy trained
+    with PPO over many parallel Newton / MuJoCo Warp worlds; wants a GPU) or ``mpc`` (inverse-
+    dynamics feed-forward + predictive sampling on MuJoCo's C engine; one sequence at a time on
+    the CPU, minutes per 300 frames on 2 cores)."""
 
+    controller: Literal["ppo", "mpc"] = Field("ppo", description="ppo: residual PD policy trained with PPO on Newton worlds (GPU method, paper); mpc: feed-forward + predictive sampling on MuJoCo's C engine (CPU method).")
     humanoid: HumanoidConfig = HumanoidConfig()
     collision: CollisionConfig = CollisionConfig()
     object: ObjectConfig = ObjectConfig()
@@ -153,6 +187,8 @@ class PhysicsConfig(StageConfig):
     reward: RewardConfig = RewardConfig()
     ppo: PPOConfig = PPOConfig()
     termination: TerminationConfig = TerminationConfig()
+    feedforward: FeedForwardConfig = FeedForwardConfig()
+    mpc: MPCConfig = MPCConfig()
     contact: ContactSensingConfig = ContactSensingConfig()
 
     @model_validator(mode="after")

@@ -131,3 +131,36 @@ class MjcWorld:
         """(..., nq) MuJoCo qpos -> (..., 7) object position + quaternion xyzw."""
         D = self.spec.num_dofs
         return np.concatenate([mq[..., 7 + D : 10 + D], _xyzw(mq[..., 10 + D : 14 + D])], axis=-1)
+
+
+def first_frame_problem(world: MjcWorld, reference, config: PhysicsConfig) -> str | None:
+    """Why ``reference`` (an ``env.Reference``) cannot start a simulation, or None: its first
+    frame has the root below ``termination.min_root_height`` or the humanoid deeper than
+    ``termination.max_initial_penetration`` in the floor or the object."""
+    import mujoco
+
+    t = config.termination
+    m = world.model
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = world.to_mj(reference.qpos[0], reference.qvel[0], reference.object_pose[0], reference.object_vel[0])
+    mujoco.mj_forward(m, d)
+    root = float(d.xpos[world.link_body[0], 2])
+    if root < t.min_root_height:
+        return f"the reference starts with the root at {root:.3f} m, below termination.min_root_height {t.min_root_height} m"
+    geom_body = np.asarray(m.geom_bodyid)
+    humanoid = np.isin(geom_body, world.link_body)
+    floor = obj = 0.0
+    for c in d.contact[: d.ncon]:
+        g = (int(c.geom1), int(c.geom2))
+        if humanoid[g[0]] == humanoid[g[1]]:
+            continue
+        other = g[1] if humanoid[g[0]] else g[0]
+        depth = max(0.0, -float(c.dist))
+        if geom_body[other] == 0:
+            floor = max(floor, depth)
+        elif geom_body[other] == world.object_body:
+            obj = max(obj, depth)
+    for what, depth in (("the floor", floor), ("the object", obj)):
+        if depth > t.max_initial_penetration:
+            return f"the reference starts with the humanoid {100 * depth:.1f} cm inside {what} (termination.max_initial_penetration {100 * t.max_initial_penetration:.1f} cm)"
+    return None

@@ -32,6 +32,7 @@ position error [m]). Figures that are not schema columns go to the per-sequence 
 from __future__ import annotations
 
 import os
+import tempfile
 import time
 from dataclasses import dataclass
 
@@ -50,6 +51,7 @@ from hahoi_batch.structures import (
     ObjectMesh,
     ObjectTrack,
     Sequence,
+    Simulation,
     Trajectory,
     replace,
 )
@@ -84,12 +86,13 @@ class Problem:
 
 def _bracket(t_src: np.ndarray, t_dst: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Indices i0, i1 into t_src around each t_dst and the weight w of i1 (t_src ascending)."""
-    i1 = np.clip(np.searchsorted(t_src, t_dst, side="left"), 1, max(len(t_src) - 1, 1))
-    i0 = np.maximum(i1 - 1, 0)
+    if len(t_src) == 1:  # a single sample holds everywhere
+        zero = np.zeros(len(t_dst), dtype=np.int64)
+        return zero, zero, np.zeros(len(t_dst))
+    i1 = np.clip(np.searchsorted(t_src, t_dst, side="left"), 1, len(t_src) - 1)
+    i0 = i1 - 1
     span = np.maximum(t_src[i1] - t_src[i0], 1e-12)
     w = np.clip((t_dst - t_src[i0]) / span, 0.0, 1.0)
-    if len(t_src) == 1:
-        i0 = i1 = np.zeros_like(i1)
     return i0, i1, w
 
 
@@ -116,6 +119,11 @@ def resample_nearest(t_src: np.ndarray, x: np.ndarray, t_dst: np.ndarray) -> np.
 # --- preparation ------------------------------------------------------------------------------------
 
 
+class InfeasibleReference(ValueError):
+    """The kinematic reference cannot be simulated at all (too short, starts fallen, inside the
+    floor or the object): the sequence is not simulation-ready, and retrying will not change it."""
+
+
 def prepare(seq: Sequence, body: BodyModel, config: PhysicsConfig) -> Problem:
     """Humanoid, object hulls and control-rate reference of one sequence's kinematic trajectory
     (humanoid build ~2-4 s, decomposition ~1-10 s on the CPU)."""
@@ -123,6 +131,8 @@ def prepare(seq: Sequence, body: BodyModel, config: PhysicsConfig) -> Problem:
         raise ValueError(f"{seq.sequence_id}: no kinematic trajectory to project through physics")
     kin = seq.trajectories["kinematic"]
     T = kin.num_frames
+    if T < 2:
+        raise InfeasibleReference(f"the kinematic reference has {T} frame(s); simulation needs at least 2")
     frame_times = np.arange(T, dtype=np.float64) / float(seq.fps)
     fps_c = config.sim.control_fps
     if abs(float(seq.fps) - fps_c) < 1e-6:
@@ -254,6 +264,108 @@ def _physics_trajectory(seq: Sequence, problem: Problem, roll: Rollout, s: int, 
 # --- stage -------------------------------------------------------------------------------------------------
 
 
+def _not_ready(seq: Sequence, status: str, reason: str, controller: str, engine: str, report: dict | None = None) -> tuple[Sequence, dict]:
+    """``seq`` without a physics trajectory, marked not simulation-ready with ``reason``."""
+    qc = dict(seq.qc)
+    qc.update(physics_success=False, physics_body_error=(report or {}).get("physics_body_error"),
+              physics_object_error=(report or {}).get("physics_object_error"))
+    sim = Simulation(status=status, reason=reason, controller=controller, engine=engine)
+    trajectories = {k: v for k, v in seq.trajectories.items() if k != "physics"}
+    return replace(seq, trajectories=trajectories, qc=qc, simulation=sim), {**(report or {}), "physics_success": False, "failure": reason}
+
+
+def _failure_reason(report: dict, config: PhysicsConfig) -> str:
+    t = config.termination
+    at = report["terminated_at"]
+    if report["max_body_error"] > t.max_body_error:
+        what = f"mean body error {report['max_body_error']:.2f} m > {t.max_body_error} m"
+    elif report["max_object_error"] > t.max_object_error:
+        what = f"object error {report['max_object_error']:.2f} m > {t.max_object_error} m"
+    else:
+        what = f"root at {report['min_root_height']:.2f} m < {t.min_root_height} m"
+    return f"the rollout failed at control frame {at} of {report['control_frames_reference']}: {what}"
+
+
+def _finish(seq: Sequence, problem: Problem, roll: Rollout, s: int, body: BodyModel, config: PhysicsConfig, sim: Simulation, report: dict) -> tuple[Sequence, dict]:
+    """The projected sequence of rollout column ``s``: with its physics trajectory on success,
+    marked not simulation-ready (and without one) on failure."""
+    report["control_frames_reference"] = problem.reference.num_frames
+    if not report["physics_success"]:
+        return _not_ready(seq, "failed", _failure_reason(report, config), sim.controller, sim.engine, report)
+    traj = _physics_trajectory(seq, problem, roll, s, body)
+    qc = dict(seq.qc)
+    qc.update({k: report[k] for k in ("physics_success", "physics_body_error", "physics_object_error")})
+    return replace(seq, trajectories={**seq.trajectories, "physics": traj}, qc=qc, simulation=sim), report
+
+
+def _rollout_of(tracked) -> Rollout:
+    """A one-column ``Rollout`` of an ``mpc.Tracked`` (frames after a termination are not simulated)."""
+    col = lambda a: np.asarray(a)[:, None]  # noqa: E731
+    return Rollout(
+        qpos=col(tracked.qpos), object_pose=col(tracked.object_pose), hand_contact=col(tracked.hand_contact),
+        link_pos=col(tracked.link_pos), body_error=col(tracked.body_error), object_error=col(tracked.object_error),
+        root_height=col(tracked.root_height), reward=col(tracked.reward), penetration=col(tracked.penetration),
+        length=np.array([tracked.length]), terminated_at=np.array([tracked.terminated_at]),
+        success=np.array([tracked.terminated_at < 0]),
+    )
+
+
+def _settings(config: PhysicsConfig) -> dict:
+    sim = config.sim
+    return {"sim_dt": sim.sim_dt, "control_fps": sim.control_fps, "substeps": sim.substeps, "integrator": sim.integrator,
+            "cone": sim.cone, "impratio": sim.impratio, "iterations": sim.iterations, "ls_iterations": sim.ls_iterations,
+            "ground_friction": sim.ground_friction, "humanoid_friction": config.humanoid.friction,
+            "object_friction": config.object.friction, "gravity": [0.0, 0.0, -9.81]}
+
+
+def project_one_mpc(seq: Sequence, body: BodyModel, config: PhysicsConfig, progress=None) -> tuple[Sequence, dict]:
+    """The ``mpc`` controller on one sequence (MuJoCo's C engine; see ``mpc``): feed-forward
+    targets, predictive sampling, the rollout, and what is needed to replay it."""
+    import mujoco
+
+    from hahoi_batch.stages.physics.inverse import feed_forward
+    from hahoi_batch.stages.physics.mjc import MjcWorld, first_frame_problem
+    from hahoi_batch.stages.physics.mpc import track
+
+    t0 = time.perf_counter()
+    try:
+        problem = prepare(seq, body, config)
+    except InfeasibleReference as e:
+        return _not_ready(seq, "infeasible", str(e), "mpc", "mujoco")
+    world = MjcWorld.build(problem.spec, problem.mesh, config)
+    reason = first_frame_problem(world, problem.reference, config)
+    if reason is not None:
+        return _not_ready(seq, "infeasible", reason, "mpc", "mujoco")
+    ref = problem.reference
+    fps_c = config.sim.control_fps
+    if config.feedforward.enabled:
+        ff = feed_forward(world, ref, fps_c, config.feedforward)
+        nominal, feasibility = ff.target, ff.residual
+    else:
+        nominal, feasibility = ref.qpos[:, 7:].copy(), None
+    prep_s = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    tracked = track(world, ref, nominal, config, progress=progress)
+    roll = _rollout_of(tracked)
+    report = _report(problem, roll, 0, config)
+    report.update(
+        controller="mpc", engine="mujoco", prepare_seconds=prep_s, rollout_seconds=time.perf_counter() - t1,
+        feasibility_residual_median=None if feasibility is None else float(np.median(feasibility)),
+        feasibility_residual_max=None if feasibility is None else float(np.max(feasibility)),
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "model.mjb")
+        mujoco.mj_saveModel(world.model, path, None)
+        mjb = np.frombuffer(open(path, "rb").read(), dtype=np.uint8).copy()
+    sim = Simulation(
+        status="success" if report["physics_success"] else "failed", reason=None, controller="mpc", engine="mujoco",
+        mujoco_version=mujoco.__version__, model_mjb=mjb, mjcf=problem.spec.mjcf, control_fps=fps_c,
+        substeps=config.sim.substeps, initial_state=tracked.initial_state, controls=tracked.controls.astype(np.float32),
+        settings=_settings(config),
+    )
+    return _finish(seq, problem, roll, 0, body, config, sim, report)
+
+
 def project_with_reports(
     sequences: list[Sequence],
     body: BodyModel,
@@ -261,6 +373,7 @@ def project_with_reports(
     device: str | None = "cpu",
     checkpoint_dir: str | os.PathLike | None = None,
     budget: Budget | None = None,
+    progress=None,
 ) -> tuple[list[Sequence], list[dict]]:
     """``project`` plus one report per sequence: the three QC figures and
 
@@ -270,15 +383,38 @@ def project_with_reports(
     simulated hand touches the object; None without reference contact), contact_spurious (share of
     no-contact pairs in which it does), foot_skating_m_per_frame (``foot_skating``),
     penetration_max_m / penetration_mean_m (deepest humanoid-object penetration per frame, max and
-    mean), and the training's iterations, env_steps (control steps x worlds), train_seconds,
-    trained_solved (training stopped on a confirmed success), stop_reason, prepare_seconds,
-    rollout_seconds, worlds.
+    mean), failure (why not simulation-ready, when so), prepare_seconds, rollout_seconds; for
+    ``ppo`` also the training's iterations, env_steps (control steps x worlds), train_seconds,
+    trained_solved (training stopped on a confirmed success), stop_reason, worlds.
+    ``progress(sequence_index, frame, frames)``: called as the ``mpc`` controller advances.
     """
     config = config or PhysicsConfig()
     if not sequences:
         return [], []
+    if config.controller == "mpc":
+        results = []
+        for i, seq in enumerate(sequences):
+            cb = None if progress is None else (lambda t, T, i=i: progress(i, t, T))
+            results.append(project_one_mpc(seq, body, config, progress=cb))
+        return [r[0] for r in results], [r[1] for r in results]
+    return _project_ppo(sequences, body, config, device, checkpoint_dir, budget)
+
+
+def _project_ppo(sequences, body, config, device, checkpoint_dir, budget) -> tuple[list[Sequence], list[dict]]:
+    """The ``ppo`` controller: one policy for the batch, trained over ``ppo.num_envs`` Newton
+    worlds per sequence, then one deterministic rollout per sequence."""
+    out: list = [None] * len(sequences)
+    reports: list = [None] * len(sequences)
     t0 = time.perf_counter()
-    problems = [prepare(seq, body, config) for seq in sequences]
+    problems, todo = [], []
+    for i, seq in enumerate(sequences):
+        try:
+            problems.append(prepare(seq, body, config))
+            todo.append(i)
+        except InfeasibleReference as e:
+            out[i], reports[i] = _not_ready(seq, "infeasible", str(e), "ppo", "newton")
+    if not todo:
+        return out, reports
     env = build_env(problems, config, device)
     prep_s = time.perf_counter() - t0
     trainer = PPOTrainer(
@@ -286,16 +422,17 @@ def project_with_reports(
         config,
         worlds_per_sequence=config.ppo.num_envs,
         checkpoint_dir=checkpoint_dir,
-        tag=",".join(seq.sequence_id for seq in sequences),
+        tag=",".join(sequences[i].sequence_id for i in todo),
     )
     result = trainer.train(budget)
     t1 = time.perf_counter()
     roll = trainer.rollout(with_penetration=True)
     roll_s = time.perf_counter() - t1
-    out, reports = [], []
-    for s, (seq, problem) in enumerate(zip(sequences, problems)):
+    for s, (i, problem) in enumerate(zip(todo, problems)):
         report = _report(problem, roll, s, config)
         report.update(
+            controller="ppo",
+            engine="newton",
             iterations=result.iterations,
             env_steps=result.env_steps,
             train_seconds=result.wall_seconds,
@@ -305,11 +442,10 @@ def project_with_reports(
             rollout_seconds=roll_s,
             worlds=env.num_envs,
         )
-        traj = _physics_trajectory(seq, problem, roll, s, body)
-        qc = dict(seq.qc)
-        qc.update({k: report[k] for k in ("physics_success", "physics_body_error", "physics_object_error")})
-        out.append(replace(seq, trajectories={**seq.trajectories, "physics": traj}, qc=qc))
-        reports.append(report)
+        sim = Simulation(status="success" if report["physics_success"] else "failed", reason=None, controller="ppo",
+                         engine="newton", control_fps=config.sim.control_fps, substeps=config.sim.substeps,
+                         mjcf=problem.spec.mjcf, settings=_settings(config))
+        out[i], reports[i] = _finish(sequences[i], problem, roll, s, body, config, sim, report)
     return out, reports
 
 
