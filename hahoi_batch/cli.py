@@ -118,8 +118,13 @@ def _cmd_export(args) -> int:
     ds = open_dataset(args.path)
     body = _body(ds.body_model["name"], args.body_model_dir, args.body_gender)
     out = Path(args.out)
-    n = 0
+    n = skipped = 0
     for sid in ds.sequence_ids:
+        failure = ds.info(sid).get("physics_failure")
+        if failure and not args.include_failed:
+            skipped += 1
+            print(f"skipped {sid}: not simulation-ready ({failure})", file=sys.stderr)
+            continue
         seq = ds.load_sequence(sid)
         kinds = [args.kind] if args.kind else list(seq.trajectories)
         for kind in kinds:
@@ -127,7 +132,8 @@ def _cmd_export(args) -> int:
                 path = export_sequence(seq, body, args.format, out, kind=kind)
                 n += 1
                 print(path)
-    print(f"exported {n} files to {out} ({args.format})", file=sys.stderr)
+    note = f"; skipped {skipped} sequences that are not simulation-ready (--include-failed exports them)" if skipped else ""
+    print(f"exported {n} files to {out} ({args.format}){note}", file=sys.stderr)
     return 0
 
 
@@ -213,7 +219,7 @@ def _cmd_models(args) -> int:
 def _cmd_physics(args) -> int:
     """Project every sequence of a dataset (root or one shard) through physics into a new dataset
     with both trajectory kinds, in the same shard layout. Exit 0 when every sequence succeeded,
-    1 when some failed (their physics trajectories are still written)."""
+    1 when some failed (those are written without a physics trajectory, marked not simulation-ready)."""
     from hahoi_batch.dataset import open_dataset
     from hahoi_batch.export.shard import SHARD_RE, DatasetWriter
     from hahoi_batch.stages.physics.config import PhysicsConfig
@@ -235,7 +241,8 @@ def _cmd_physics(args) -> int:
     if out.exists() and any(out.iterdir()):
         raise UsageError(f"{out}: exists and is not empty; choose another --out")
     body = _body(ds.body_model["name"], args.body_model_dir, args.body_gender)
-    config = PhysicsConfig()
+    controller = args.controller or ("mpc" if str(args.device).startswith("cpu") else "ppo")
+    config = PhysicsConfig(controller=controller)
     if args.worlds is not None:
         config = config.model_copy(update={"ppo": config.ppo.model_copy(update={"num_envs": args.worlds})})
     budget = Budget(iterations=args.iterations, wall_seconds=args.seconds)
@@ -250,14 +257,22 @@ def _cmd_physics(args) -> int:
             for seq, rep in zip(projected, reports):
                 w.add(seq)
                 failed += not rep["physics_success"]
-                print(
-                    f"{seq.sequence_id}: {'success' if rep['physics_success'] else 'FAILED'}, "
-                    f"body error {rep['physics_body_error']:.3f} m, object error {rep['physics_object_error']:.3f} m, "
-                    f"terminated at control frame {rep['terminated_at']}, {rep['iterations']} PPO iterations "
-                    f"({rep['env_steps']} env steps, {rep['train_seconds']:.0f} s)"
-                )
+                print(f"{seq.sequence_id}: {_physics_line(rep)}")
     print(f"wrote {out}: {writer.finalize()['counts']['sequences']} sequences, {failed} failed physics")
     return 0 if failed == 0 else 1
+
+
+def _physics_line(rep: dict) -> str:
+    """One line of a physics report: outcome, errors and the controller's effort."""
+    if rep.get("physics_body_error") is None:
+        return f"NOT SIMULATED: {rep.get('failure')}"
+    text = (f"{'success' if rep['physics_success'] else 'FAILED'}, body error {rep['physics_body_error']:.3f} m, "
+            f"object error {rep['physics_object_error']:.3f} m")
+    if rep.get("controller") == "ppo":
+        text += (f", {rep['iterations']} PPO iterations ({rep['env_steps']} env steps, {rep['train_seconds']:.0f} s)")
+    else:
+        text += f", {rep.get('rollout_seconds', 0.0):.0f} s"
+    return text + ("" if rep["physics_success"] else f": {rep.get('failure')}")
 
 
 def _cmd_human(args) -> int:
@@ -371,6 +386,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--format", required=True, help="protomotions | isaaclab-amp")
     e.add_argument("--out", required=True, help="output directory")
     e.add_argument("--kind", choices=["kinematic", "physics"], help="trajectory kind (default: every kind present)")
+    e.add_argument("--include-failed", action="store_true", help="also export sequences whose physics projection failed (their kinematic trajectory)")
     e.set_defaults(func=_cmd_export)
 
     ev = sub.add_parser("evaluate", help="score a converted dataset against ground truth (CD-h/o/c, Acc-h/o, Pen)")
@@ -427,7 +443,7 @@ def build_parser() -> argparse.ArgumentParser:
     ob.add_argument("--verbose", action="store_true", help="print progress to stderr")
     ob.set_defaults(func=_cmd_object)
 
-    ph = sub.add_parser("physics", help="project a dataset's kinematic trajectories through physics (PPO residual PD controller)")
+    ph = sub.add_parser("physics", help="project a dataset's kinematic trajectories through physics (residual PD controller: mpc on the CPU, ppo on a GPU)")
     _add_body_args(ph, choose=False)
     ph.add_argument("path", help="dataset root or one shard directory (shards/shard-NNNNN)")
     ph.add_argument("--device", default="cpu", help="Warp device: cpu or cuda:0 (default cpu)")
@@ -436,6 +452,8 @@ def build_parser() -> argparse.ArgumentParser:
     ph.add_argument("--seconds", type=float, help="training wall-time cap per shard [s]")
     ph.add_argument("--worlds", type=int, help="parallel worlds per sequence (default: the config's ppo.num_envs, 512)")
     ph.add_argument("--checkpoints", help="PPO checkpoint directory (one subdirectory per shard; resumes from it)")
+    ph.add_argument("--controller", choices=["mpc", "ppo"], help="mpc: feed-forward + predictive sampling on MuJoCo's C engine (CPU); "
+                    "ppo: the paper's PPO policy on Newton worlds (GPU). Default: mpc on the cpu device, ppo on cuda")
     ph.set_defaults(func=_cmd_physics)
     return p
 

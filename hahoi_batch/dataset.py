@@ -3,7 +3,7 @@
 Three lines from a training loop::
 
     from hahoi_batch.dataset import open_dataset
-    ds = open_dataset("out/demo").filter(physics_success=True)
+    ds = open_dataset("out/demo").filter(sim_ready=True)   # simulation-ready demonstrations
     for batch in ds.iter_frames(batch_size=4096, kind="physics", as_torch=True): ...
 
 Only shards with a valid manifest are read; a dataset whose ``dataset.json`` has another major
@@ -31,6 +31,7 @@ from hahoi_batch.structures import (
     ObjectMesh,
     ObjectTrack,
     Sequence,
+    Simulation,
     Trajectory,
 )
 
@@ -71,13 +72,14 @@ class Dataset:
         return self.sequences.filter(mask).to_pylist()[0]
 
     def filter(self, predicate: Callable[[dict], bool] | None = None, **qc) -> "Dataset":
-        """Sequences whose QC figures pass. Keyword forms: ``physics_success=True`` (equality),
+        """Sequences whose QC figures pass. Keyword forms: ``sim_ready=True`` (equality on a
+        column), ``physics_success=True`` (equality on ``qc_physics_success``),
         ``max_penetration_cm=1.0`` / ``min_mean_health=0.5`` (bounds on ``qc_*``); null fails a
         bound. ``predicate`` gets the sequence row as a dict."""
         mask = np.ones(len(self), dtype=bool)
         for key, value in qc.items():
             bound, name = (key[:3], key[4:]) if key[:4] in ("max_", "min_") else ("eq", key)
-            col = f"qc_{name}"
+            col = key if bound == "eq" and key in self.sequences.column_names else f"qc_{name}"
             if col not in self.sequences.column_names:
                 raise KeyError(f"no QC figure {col!r}; have {[c for c in self.sequences.column_names if c.startswith('qc_')]}")
             vals = self.sequences[col].to_pylist()
@@ -158,6 +160,9 @@ class Dataset:
         info = self.info(sequence_id)
         trajectories = {kind: _trajectory(self.load(sequence_id, kind), info) for kind in info["kinds"]}
         qc = {k[3:]: v for k, v in info.items() if k.startswith("qc_")}
+        simulation = self.simulation(sequence_id)
+        if simulation is None and info.get("physics_failure"):
+            simulation = Simulation(status="failed", reason=info["physics_failure"], controller="", engine="")
         return Sequence(
             sequence_id=sequence_id,
             fps=info["fps"],
@@ -169,7 +174,20 @@ class Dataset:
             qc=qc,
             config_hash=info["config_hash"],
             code_version=info["code_version"],
+            simulation=simulation,
         )
+
+    def simulation(self, sequence_id: str) -> Simulation | None:
+        """The replay record of one sequence (``structures.Simulation``: compiled MuJoCo model,
+        initial state, per-step PD targets, settings), or None when none was stored. Replay it
+        with ``replay(sim)``."""
+        from hahoi_batch import npz
+
+        info = self.info(sequence_id)
+        rel = info.get("simulation")
+        if not rel:
+            return None
+        return npz.load(self.root / "shards" / self._shard_of[sequence_id] / rel, Simulation)
 
 
 def _columns(table: pa.Table, as_torch: bool) -> dict:
@@ -216,6 +234,45 @@ def _trajectory(cols: dict, info: dict) -> Trajectory:
     )
 
 
+def _read_sequences(path: Path) -> pa.Table:
+    """A shard's sequences table in this schema's columns; columns a shard of an earlier minor
+    version lacks (all nullable) are null."""
+    target = schema.arrow_schema("sequences")
+    present = set(pq.read_schema(path).names)
+    t = pq.read_table(path, columns=[f.name for f in target if f.name in present])
+    cols = [t[f.name] if f.name in present else pa.nulls(t.num_rows, f.type) for f in target]
+    return pa.Table.from_arrays(cols, schema=target)
+
+
+def replay(sim: Simulation) -> np.ndarray:
+    """Re-simulate a stored ``Simulation`` in MuJoCo: (Tc, nq) MuJoCo ``qpos`` at every control
+    step (humanoid root position, wxyz quaternion, hinges, then the object's position and wxyz
+    quaternion), Tc = len(sim.controls) + 1. Needs ``mujoco`` (the version in
+    ``sim.mujoco_version`` for bit-identical results)."""
+    import os
+    import tempfile
+
+    import mujoco
+
+    if not sim.model_mjb.size or not sim.initial_state.size:
+        raise ValueError(f"this simulation record ({sim.controller} on {sim.engine}) holds no replayable model or state")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "model.mjb")
+        with open(path, "wb") as f:
+            f.write(np.asarray(sim.model_mjb, np.uint8).tobytes())
+        m = mujoco.MjModel.from_binary_path(path)
+    d = mujoco.MjData(m)
+    mujoco.mj_setState(m, d, np.asarray(sim.initial_state, np.float64), mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    mujoco.mj_forward(m, d)
+    out = [d.qpos.copy()]
+    for u in np.asarray(sim.controls, np.float64):
+        d.ctrl[:] = u
+        for _ in range(int(sim.substeps)):
+            mujoco.mj_step(m, d)
+        out.append(d.qpos.copy())
+    return np.asarray(out)
+
+
 def open_dataset(path: str | Path) -> Dataset:
     """Open a dataset root (the directory holding ``dataset.json``)."""
     root = Path(path)
@@ -233,7 +290,7 @@ def open_dataset(path: str | Path) -> Dataset:
     shards = [name for name, _ in complete_shards(root)]
     tables = []
     for name in shards:
-        t = pq.read_table(root / "shards" / name / "sequences.parquet", columns=_known_columns("sequences"))
+        t = _read_sequences(root / "shards" / name / "sequences.parquet")
         tables.append(t.append_column("shard", pa.array([name] * t.num_rows, pa.string())))
     if tables:
         sequences = pa.concat_tables(tables)

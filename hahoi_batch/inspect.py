@@ -17,6 +17,14 @@ def _stats(values: list) -> str:
     return text + (f"  ({missing} null)" if missing else "")
 
 
+def _reason_kind(text: str) -> str:
+    """A failure message without its per-sequence numbers, to group alike failures."""
+    head = text.split(":", 1)
+    if len(head) == 2 and head[0].startswith("the rollout failed at control frame"):
+        return "the rollout failed: " + head[1].strip().split(" ", 2)[0] + " " + head[1].strip().split(" ", 2)[1]
+    return text
+
+
 def inspect_dataset(path) -> str:
     from hahoi_batch.dataset import open_dataset
 
@@ -37,6 +45,13 @@ def inspect_dataset(path) -> str:
     lines.append(f"duration [s]: total {sum(durations):.1f}  " + _stats(durations))
     lines.append("fps: " + ", ".join(f"{f:g} x{n}" for f, n in sorted(Counter(r["fps"] for r in rows).items())))
     lines.append("objects: " + ", ".join(f"{c} {n}" for c, n in sorted(Counter(r["object_category"] for r in rows).items())))
+    ready = [r.get("sim_ready") for r in rows]
+    if any(v is not None for v in ready):
+        n = sum(1 for v in ready if v)
+        lines.append(f"simulation-ready: {n}/{len(rows)} ({100.0 * n / len(rows):.0f}%)")
+        reasons = Counter(_reason_kind(r["physics_failure"]) for r in rows if r.get("physics_failure"))
+        for reason, k in reasons.most_common():
+            lines.append(f"  not ready x{k}: {reason}")
     lines.append("QC figures:")
     for col in ds.sequences.column_names:
         if col.startswith("qc_"):

@@ -20,9 +20,9 @@ from pathlib import Path
 import pyarrow as pa
 
 SCHEMA_NAME = "hahoi-v1"
-SCHEMA_VERSION = "1.0.0"
+SCHEMA_VERSION = "1.1.0"
 SCHEMA_MAJOR = 1
-SCHEMA_MINOR = 0
+SCHEMA_MINOR = 1
 
 _SCHEMA_DIRS = (
     Path(__file__).resolve().parent.parent / "schemas" / SCHEMA_NAME,  # source checkout

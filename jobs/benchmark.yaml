@@ -6,7 +6,7 @@
 # depth.npz, camera.json and ground_truth/ are not inputs. The same corpus by hand:
 #   hahoi-batch synth out/benchmark-corpus --sequences 8 --frames 90 --seed 0 --camera static
 # Every stage that exists runs: human anchor, object follow (template from the sidecar), tau0,
-# physics (tiny CPU budget). The camera is static; `bench.py human` / `bench.py object` cover the
+# physics (the CPU controller, mpc). The camera is static; `bench.py human` / `bench.py object` cover the
 # hand-held camera. Orbiting cameras (camera translation) are not supported by the human stage yet.
 # Scoring is against the rendered ground truth: tau_phys by default, tau0 with
 #   hahoi-batch evaluate out/benchmark --gt out/benchmark-corpus/ground_truth --kind kinematic
@@ -23,6 +23,6 @@ stages:
   synth: {resources: {num_cpus: 1}}
   human: {resources: {num_cpus: 1}}
   object: {resources: {num_cpus: 1}}
-  physics: {sim: {device: cpu}, ppo: {num_envs: 4, max_iterations: 2, minibatch_size: 32, actor_hidden: [256, 256], critic_hidden: [256, 256]}}
+  physics: {resources: {num_cpus: 2}, controller: mpc, mpc: {threads: 2}}
   export: {resources: {num_cpus: 1}}
 retries: {max_attempts: 3, backoff_s: 0.5}

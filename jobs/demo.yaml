@@ -15,11 +15,11 @@ stages:
   synth: {resources: {num_cpus: 1}}
   human: {resources: {num_cpus: 1}}
   object: {resources: {num_cpus: 1}}
-  # tau_phys on the CPU with a tiny training budget (the paper's defaults want a GPU: 512 worlds,
-  # 2000 PPO updates); see jobs/cluster.yaml for GPU settings
+  # tau_phys on the CPU: inverse-dynamics feed-forward + predictive sampling on MuJoCo's C engine
+  # (controller mpc, two rollout threads); jobs/cluster.yaml runs the paper's PPO on GPUs
   physics:
-    resources: {num_cpus: 1}
-    sim: {device: cpu}
-    ppo: {num_envs: 4, max_iterations: 2, minibatch_size: 32, actor_hidden: [256, 256], critic_hidden: [256, 256]}
+    resources: {num_cpus: 2}
+    controller: mpc
+    mpc: {threads: 2}
   export: {resources: {num_cpus: 1}}
 retries: {max_attempts: 3, backoff_s: 0.5}

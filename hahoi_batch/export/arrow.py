@@ -131,6 +131,10 @@ def sequence_row(seq: Sequence, files: dict[str, str], joint_count: int, object_
         "trajectory": files["trajectory"],
         "config_hash": seq.config_hash,
         "code_version": seq.code_version,
+        "sim_ready": seq.sim_ready,
+        "physics_failure": None if seq.simulation is None or seq.sim_ready else seq.simulation.reason,
+        "scene_trajectory": "physics" if seq.sim_ready else "kinematic",
+        "simulation": files.get("simulation"),
     }
     for f in schema.arrow_schema("sequences"):
         if f.name.startswith("qc_"):

@@ -155,8 +155,15 @@ class ShardWriter:
             "trajectory": f"trajectories/{sid}.mcap",
             "mesh": f"meshes/{sid}.ply",
         }
-        kind = "physics" if "physics" in seq.trajectories else "kinematic"
+        # The scene animates the simulated trajectory only when it tracked the whole reference.
+        kind = "physics" if seq.sim_ready else "kinematic"
         usd.write_scene(self.dir / files["scene"], seq, self.body, kind=kind)
+        if seq.simulation is not None and seq.simulation.model_mjb.size:
+            from hahoi_batch import npz
+
+            files["simulation"] = f"simulation/{sid}.npz"
+            (self.dir / "simulation").mkdir(exist_ok=True)
+            npz.save(self.dir / files["simulation"], seq.simulation)
         mcap.write_trajectory(self.dir / files["trajectory"], seq, self.body, tuple(self.body.contact_parts))
         _write_mesh(self.dir / files["mesh"], seq.mesh)
 

@@ -239,6 +239,8 @@ def write_scene(path: str | os.PathLike, seq: Sequence, body: BodyModel, kind: s
             ("hahoi:body_model", getattr(body, "name", seq.body_model)),
         ):
             world.CreateAttribute(attr, Sdf.ValueTypeNames.String, custom=True).Set(str(value))
+        # simulation-ready: the animation is the physics rollout that tracked the whole reference
+        world.CreateAttribute("hahoi:sim_ready", Sdf.ValueTypeNames.Bool, custom=True).Set(bool(kind == "physics" and seq.sim_ready))
 
         scene = UsdPhysics.Scene.Define(stage, PHYSICS_SCENE)
         scene.CreateGravityDirectionAttr(Gf.Vec3f(0.0, 0.0, -1.0))
