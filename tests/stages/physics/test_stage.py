@@ -1,5 +1,7 @@
-"""The physics stage end to end on Warp's CPU device (tiny training budget): physics trajectory and
-QC figures per sequence, the written dataset validates, the ``hahoi-batch physics`` command."""
+"""The physics stage end to end on the CPU: the physics trajectory and QC figures of a success,
+failed and infeasible projections marked not simulation-ready (no physics trajectory, a reason,
+no exception), the written dataset (sim_ready, replay record, USD flag, reader filter, inspect,
+export), the PPO path on Warp's CPU device, the ``hahoi-batch physics`` command."""
 
 from __future__ import annotations
 
@@ -10,6 +12,7 @@ from hahoi_batch.export.shard import DatasetWriter
 from hahoi_batch.stages.physics.config import PhysicsConfig
 from hahoi_batch.stages.physics.ppo import Budget
 from hahoi_batch.stages.physics.stage import (
+    _bracket,
     project,
     project_with_reports,
     resample_linear,
@@ -20,8 +23,10 @@ from hahoi_batch.structures import TRACKER_MODES
 from hahoi_batch.synth.motion import SynthSpec, generate
 from hahoi_batch.validate import validate
 
-CONFIG = PhysicsConfig.model_validate(
-    {"ppo": {"num_envs": 2, "actor_hidden": [32], "critic_hidden": [32], "minibatch_size": 8, "epochs": 1}}
+MPC = PhysicsConfig.model_validate({"controller": "mpc", "mpc": {"samples": 24, "horizon": 10}})
+LENIENT = {"termination": {"max_body_error": 5.0, "max_object_error": 5.0, "min_root_height": 0.0}}
+PPO = PhysicsConfig.model_validate(
+    {"ppo": {"num_envs": 2, "actor_hidden": [32], "critic_hidden": [32], "minibatch_size": 8, "epochs": 1}, **LENIENT}
 )
 
 
@@ -36,68 +41,158 @@ def _sequence(anny, motion="lift", frames=20, seed=1, fps=30.0):
 
 @pytest.fixture(scope="module")
 def projected(anny):
-    seqs = [_sequence(anny, "lift", 20, 1), _sequence(anny, "carry", 16, 2)]
-    out, reports = project_with_reports(seqs, anny, CONFIG, budget=Budget(iterations=2))
-    return seqs, out, reports
+    """A 40-frame lift that the mpc controller tracks, one it cannot (body error bound 1 mm) and
+    a 1-frame reference (infeasible)."""
+    ok = _sequence(anny, "lift", 40, 1)
+    strict = MPC.model_copy(update={"termination": MPC.termination.model_copy(update={"max_body_error": 0.001})})
+    (good,), (good_rep,) = project_with_reports([ok], anny, MPC)
+    (bad,), (bad_rep,) = project_with_reports([_sequence(anny, "carry", 20, 2)], anny, strict)
+    short = _sequence(anny, "lift", 2, 5)
+    for traj in short.trajectories.values():  # cut to one frame
+        _first_frame(traj, 2)
+    (none,), (none_rep,) = project_with_reports([short], anny, MPC)
+    return {"success": (ok, good, good_rep), "failed": (None, bad, bad_rep), "infeasible": (short, none, none_rep)}
+
+
+def _first_frame(obj, T: int) -> None:
+    """Cut every (T, ...) array of a dataclass tree to its first row, in place."""
+    import dataclasses
+
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v):
+            _first_frame(v, T)
+        elif isinstance(v, np.ndarray) and v.ndim and v.shape[0] == T:
+            setattr(obj, f.name, v[:1])
 
 
 def _unit(q):
     return np.allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-4)
 
 
-def test_physics_trajectory_per_sequence(projected, anny):
-    seqs, out, reports = projected
-    assert [s.sequence_id for s in out] == [s.sequence_id for s in seqs]
+def test_physics_trajectory_of_a_success(projected, anny):
+    seq, res, rep = projected["success"]
     parts = list(anny.contact_parts)
     hands = [parts.index("left_hand"), parts.index("right_hand")]
-    for seq, res, rep in zip(seqs, out, reports):
-        assert "physics" not in seq.trajectories and "physics_success" not in seq.qc  # inputs untouched
-        kin, phys = res.trajectories["kinematic"], res.trajectories["physics"]
-        T = kin.num_frames
-        assert phys.kind == "physics" and phys.num_frames == T
-        np.testing.assert_array_equal(phys.frame_index, kin.frame_index)
-        np.testing.assert_array_equal(phys.source_time, kin.source_time)
-        assert phys.camera is kin.camera
-        b = phys.body
-        assert b.joint_rot.shape == kin.body.joint_rot.shape and b.joint_pos.shape == kin.body.joint_pos.shape
-        assert b.hand_pos.shape == (T, 2, 21, 3) and phys.object.pos.shape == (T, 3)
-        assert _unit(b.root_quat) and _unit(b.joint_rot) and _unit(phys.object.quat)
-        assert all(np.isfinite(a).all() for a in (b.root_pos, b.joint_pos, phys.object.pos))
-        assert (phys.object.mode == TRACKER_MODES.index("simulated")).all() and (phys.object.health == 1.0).all()
-        assert phys.contacts.shape == kin.contacts.shape and phys.contacts.dtype == bool
-        others = np.ones(len(parts), dtype=bool)
-        others[hands] = False
-        assert not phys.contacts[:, others].any()  # only the hands are sensed
-        # frame 0 is the reset state: the reference, up to the humanoid's reduction of the skeleton
-        np.testing.assert_allclose(b.root_pos[0], kin.body.root_pos[0], atol=1e-4)
-        np.testing.assert_allclose(phys.object.pos[0], kin.object.pos[0], atol=1e-4)
-        assert np.linalg.norm(b.joint_pos[0] - kin.body.joint_pos[0], axis=-1).mean() < 0.03
+    assert "physics" not in seq.trajectories and "physics_success" not in seq.qc  # input untouched
+    assert rep["physics_success"] and res.sim_ready and res.simulation.status == "success"
+    kin, phys = res.trajectories["kinematic"], res.trajectories["physics"]
+    T = kin.num_frames
+    assert phys.kind == "physics" and phys.num_frames == T
+    np.testing.assert_array_equal(phys.frame_index, kin.frame_index)
+    np.testing.assert_array_equal(phys.source_time, kin.source_time)
+    assert phys.camera is kin.camera
+    b = phys.body
+    assert b.joint_rot.shape == kin.body.joint_rot.shape and b.joint_pos.shape == kin.body.joint_pos.shape
+    assert b.hand_pos.shape == (T, 2, 21, 3) and phys.object.pos.shape == (T, 3)
+    assert _unit(b.root_quat) and _unit(b.joint_rot) and _unit(phys.object.quat)
+    assert all(np.isfinite(a).all() for a in (b.root_pos, b.joint_pos, phys.object.pos))
+    assert (phys.object.mode == TRACKER_MODES.index("simulated")).all() and (phys.object.health == 1.0).all()
+    assert phys.contacts.shape == kin.contacts.shape and phys.contacts.dtype == bool
+    others = np.ones(len(parts), dtype=bool)
+    others[hands] = False
+    assert not phys.contacts[:, others].any()  # only the hands are sensed
+    assert phys.contacts[:, hands].any()  # the lift holds the box
+    # frame 0 is the reset state: the reference, up to the humanoid's reduction of the skeleton
+    np.testing.assert_allclose(b.root_pos[0], kin.body.root_pos[0], atol=1e-4)
+    np.testing.assert_allclose(phys.object.pos[0], kin.object.pos[0], atol=1e-4)
+    assert np.linalg.norm(b.joint_pos[0] - kin.body.joint_pos[0], axis=-1).mean() < 0.03
+    qc = res.qc
+    assert qc["physics_success"] is True and 0 <= qc["physics_body_error"] < 0.1 and qc["physics_object_error"] >= 0
+    for key in ("contact_persistence", "foot_skating_m_per_frame", "penetration_max_m", "rollout_seconds", "feasibility_residual_median"):
+        assert key in rep
+    sim = res.simulation
+    assert sim.controller == "mpc" and sim.engine == "mujoco" and sim.model_mjb.size > 1000
+    assert sim.controls.shape == (T - 1, 72) and sim.initial_state.ndim == 1 and sim.substeps == MPC.sim.substeps
 
-        qc = res.qc
-        assert isinstance(qc["physics_success"], bool) and qc["physics_success"] == (rep["terminated_at"] < 0)
-        assert qc["physics_body_error"] >= 0 and qc["physics_object_error"] >= 0
-        for key in ("contact_persistence", "foot_skating_m_per_frame", "penetration_max_m", "iterations", "env_steps"):
-            assert key in rep
-        assert rep["iterations"] == 2 and rep["env_steps"] == 2 * CONFIG.ppo.horizon * 4 and rep["worlds"] == 4
-        assert rep["penetration_max_m"] >= 0
+
+def test_failed_and_infeasible_are_not_sim_ready(projected):
+    for status in ("failed", "infeasible"):
+        _, res, rep = projected[status]
+        assert not res.sim_ready and "physics" not in res.trajectories
+        assert res.simulation.status == status and res.qc["physics_success"] is False
+        assert rep["physics_success"] is False and rep["failure"] == res.simulation.reason
+    assert "mean body error" in projected["failed"][1].simulation.reason
+    assert "1 frame" in projected["infeasible"][1].simulation.reason
 
 
-def test_written_dataset_validates(projected, anny, tmp_path):
-    from hahoi_batch.dataset import open_dataset
+def test_written_dataset_marks_sim_ready_and_replays(projected, anny, tmp_path, capsys):
+    import mujoco
+    from pxr import Usd
 
-    _, out, _ = projected
+    from hahoi_batch.cli import main
+    from hahoi_batch.dataset import open_dataset, replay
+    from hahoi_batch.inspect import inspect_dataset
+    from hahoi_batch.stages.physics.mjcf import build_humanoid_mjcf
+
+    out = [projected[k][1] for k in ("success", "failed", "infeasible")]
     root = tmp_path / "ds"
     writer = DatasetWriter.create(root, anny, shard_size=4)
     with writer.shard(0) as shard:
         for seq in sorted(out, key=lambda s: s.sequence_id):
             shard.add(seq)
+    writer.finalize()
     report = validate(root)
     assert report.ok, report.lines()
     ds = open_dataset(root)
-    sid = out[0].sequence_id
-    assert ds.info(sid)["kinds"] == ["kinematic", "physics"]
-    assert len(ds.load(sid, "physics")["frame_index"]) == out[0].num_frames
-    assert ds.info(sid)["qc_physics_success"] == out[0].qc["physics_success"]
+    good, bad, none = (s.sequence_id for s in out)
+    assert ds.info(good)["kinds"] == ["kinematic", "physics"] and ds.info(good)["sim_ready"] is True
+    assert ds.info(good)["scene_trajectory"] == "physics" and ds.info(good)["physics_failure"] is None
+    for sid in (bad, none):
+        info = ds.info(sid)
+        assert info["kinds"] == ["kinematic"] and info["sim_ready"] is False and info["scene_trajectory"] == "kinematic"
+        assert info["physics_failure"]
+    assert ds.filter(sim_ready=True).sequence_ids == [good]
+    # the USD scene says what it animates
+    for sid, ready in ((good, True), (bad, False)):
+        stage = Usd.Stage.Open(str(root / "shards" / "shard-00000" / ds.info(sid)["scene"]))
+        world = stage.GetDefaultPrim()
+        assert world.GetAttribute("hahoi:sim_ready").Get() is ready
+        assert world.GetAttribute("hahoi:trajectory_kind").Get() == ("physics" if ready else "kinematic")
+    # replaying the stored PD targets from the stored state gives tau_phys back (links within 1 mm)
+    sim = ds.simulation(good)
+    assert sim.mujoco_version == mujoco.__version__
+    qpos = replay(sim)
+    stored = ds.load_sequence(good).trajectories["physics"]
+    assert qpos.shape[0] == stored.num_frames
+    _, spec = build_humanoid_mjcf(anny, stored.body.shape)
+    m = mujoco.MjModel.from_binary_path(_mjb(sim, tmp_path))
+    d = mujoco.MjData(m)
+    worst = 0.0
+    for t in range(len(qpos)):
+        d.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(m, d)
+        worst = max(worst, float(np.abs(d.xpos[1 : spec.num_links + 1] - stored.body.joint_pos[t, spec.link_bone]).max()))
+    assert worst < 1e-3
+    np.testing.assert_allclose(qpos[:, -7:-4], stored.object.pos, atol=1e-3)
+    # inspect and export say it too
+    text = inspect_dataset(root)
+    assert "simulation-ready: 1/3" in text and "not ready x1" in text
+    assert main(["export", str(root), "--format", "protomotions", "--out", str(tmp_path / "pm")]) == 0
+    err = capsys.readouterr().err
+    assert "skipped 2 sequences that are not simulation-ready" in err
+    assert sorted(p.name.split(".")[0] for p in (tmp_path / "pm").iterdir()) == [good, good]
+
+
+def _mjb(sim, tmp_path) -> str:
+    path = tmp_path / "model.mjb"
+    path.write_bytes(np.asarray(sim.model_mjb, np.uint8).tobytes())
+    return str(path)
+
+
+def test_bracket_of_one_sample():
+    i0, i1, w = _bracket(np.array([0.0]), np.array([0.0, 0.5]))
+    assert i0.tolist() == i1.tolist() == [0, 0] and w.tolist() == [0.0, 0.0]
+    np.testing.assert_allclose(resample_linear(np.array([0.0]), np.ones((1, 3)), np.array([0.0, 1.0])), np.ones((2, 3)))
+
+
+def test_ppo_path_reports_its_training(anny):
+    """The paper's controller (PPO on Newton worlds, Warp's cpu device) through the same stage."""
+    (res,), (rep,) = project_with_reports([_sequence(anny, "lift", 12, 1)], anny, PPO, budget=Budget(iterations=2))
+    assert rep["controller"] == "ppo" and rep["iterations"] == 2 and rep["worlds"] == 2
+    assert rep["env_steps"] == 2 * PPO.ppo.horizon * 2
+    assert res.simulation.controller == "ppo" and res.simulation.engine == "newton"
+    assert res.sim_ready == rep["physics_success"] and ("physics" in res.trajectories) == rep["physics_success"]
 
 
 def test_resampling_helpers():
@@ -114,8 +209,7 @@ def test_resampling_helpers():
 
 def test_project_resamples_other_frame_rates(anny):
     seq = _sequence(anny, "lift", 16, 3, fps=20.0)
-    (res,) = project([seq], anny, CONFIG.model_copy(update={"ppo": CONFIG.ppo.model_copy(update={"stop_on_success": False})}),
-                     budget=Budget(iterations=1))
+    (res,) = project([seq], anny, PhysicsConfig.model_validate({**MPC.model_dump(), **LENIENT}))
     phys = res.trajectories["physics"]
     assert phys.num_frames == 16 and _unit(phys.body.joint_rot)
     np.testing.assert_allclose(phys.body.root_pos[0], seq.trajectories["kinematic"].body.root_pos[0], atol=1e-4)
@@ -130,13 +224,14 @@ def test_cli_physics_writes_both_kinds(anny, tmp_path, capsys):
     with writer.shard(0) as shard:
         shard.add(_sequence(anny, "lift", 12, 4))
     assert main(["physics", str(tmp_path / "missing")]) == 2
-    # one shard directory as input, the default output ROOT-physics, the paper's networks
-    rc = main(["physics", str(root / "shards" / "shard-00000"), "--iterations", "1", "--worlds", "2"])
+    # one shard directory as input, the default output ROOT-physics, the CPU controller
+    rc = main(["physics", str(root / "shards" / "shard-00000")])
     out = tmp_path / "src-physics"
     text = capsys.readouterr().out
     assert rc in (0, 1) and "synth-lift-box-000004" in text and ("success" in text or "FAILED" in text)
     assert validate(out).ok
     ds = open_dataset(out)
     assert ds.meta["shard_size"] == 2 and ds.shards == ["shard-00000"]
-    assert ds.info("synth-lift-box-000004")["kinds"] == ["kinematic", "physics"]
+    info = ds.info("synth-lift-box-000004")
+    assert info["kinds"] == (["kinematic", "physics"] if rc == 0 else ["kinematic"]) and info["sim_ready"] == (rc == 0)
     assert main(["physics", str(root), "--out", str(out)]) == 2  # refuses a non-empty output
