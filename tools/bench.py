@@ -4,6 +4,7 @@
     python tools/bench.py runner --sequences 500 --frames 4         # runner overhead per sequence
     python tools/bench.py physics --worlds 512 4096 16384 --device cuda:0   # simulation + PPO to success
     python tools/bench.py physics --prepare-only --problems P.npz    # CPU: write the inputs for a GPU run
+    python tools/bench.py physics-cpu --frames 300                   # CPU controller (mpc) on the synthetic set + engine steps/s
     python tools/bench.py human --frames 90                          # human stage: synthetic accuracy, real-video QC, speed
     python tools/bench.py object --frames 60 --size 320x240          # object stage: pose / ADD-S / CD-o / mask IoU, fps
     python tools/bench.py human-fit --prepare-only --inputs .relay5/human_fit.npz --frames 1500   # CPU: keypoints for a GPU run
@@ -852,6 +853,85 @@ def bench_physics(args) -> dict:
     return result
 
 
+def bench_physics_cpu(args) -> dict:
+    """The CPU physics method (controller ``mpc``: inverse-dynamics feed-forward + predictive
+    sampling on MuJoCo's C engine) on the synthetic set: one sequence per motion/object pair and
+    seed, ``--frames`` frames each. Per sequence: success, body / object error [m], wall seconds
+    (prepare + feed-forward + control). Then the engines' raw throughput on the first sequence's
+    world, side by side in this run: MuJoCo's C engine (``mujoco.rollout``, ``--threads``) and
+    Newton + MuJoCo Warp on Warp's cpu device (``HOIEnv``, PD replay), physics steps per second."""
+    import mujoco
+    import mujoco.rollout
+    import torch
+
+    from hahoi_batch.bodies import load_body
+    from hahoi_batch.stages.physics.config import PhysicsConfig
+    from hahoi_batch.stages.physics.env import HOIEnv
+    from hahoi_batch.stages.physics.mjc import MjcWorld
+    from hahoi_batch.stages.physics.mpc import reset_data
+    from hahoi_batch.stages.physics.stage import prepare, project_with_reports
+    from hahoi_batch.synth.motion import SynthSpec, generate
+
+    overrides = json.loads(args.config) if args.config else {}
+    config = PhysicsConfig.model_validate({"controller": "mpc", **overrides})
+    body = load_body("anny")
+    result = {"bench": "physics-cpu", "frames": args.frames, "config": overrides, "sequences": []}
+    first = None
+    for pair in args.motions:
+        motion, obj = pair.split("/")
+        for seed in args.seeds:
+            seq = generate(SynthSpec.from_dict({"seed": seed, "motion": motion, "object": obj, "frames": args.frames}), body)
+            first = first or seq
+            t0 = time.perf_counter()
+            (res,), (rep,) = project_with_reports([seq], body, config)
+            part = {"sequence": seq.sequence_id, "success": bool(rep["physics_success"]), "seconds": round(time.perf_counter() - t0, 1),
+                    "body_error_m": rep.get("physics_body_error"), "object_error_m": rep.get("physics_object_error"),
+                    "terminated_at": rep.get("terminated_at"), "failure": rep.get("failure")}
+            print("partial " + json.dumps(part), flush=True)
+            result["sequences"].append(part)
+    rows = result["sequences"]
+    ok = [r for r in rows if r["success"]]
+    result["summary"] = {
+        "success": f"{len(ok)}/{len(rows)}",
+        "median_body_error_m_successes": float(np.median([r["body_error_m"] for r in ok])) if ok else None,
+        "median_object_error_m_successes": float(np.median([r["object_error_m"] for r in ok])) if ok else None,
+        "median_seconds": float(np.median([r["seconds"] for r in rows])) if rows else None,
+        "median_seconds_successes": float(np.median([r["seconds"] for r in ok])) if ok else None,
+    }
+    if args.engine_steps and first is not None:
+        problem = prepare(first, body, config)
+        world = MjcWorld.build(problem.spec, problem.mesh, config)
+        m, ref, S = world.model, problem.reference, config.sim.substeps
+        n = args.engine_worlds
+        d = reset_data(world, ref, 0)
+        spec_ = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        x0 = np.empty(mujoco.mj_stateSize(m, spec_))
+        mujoco.mj_getState(m, d, x0, spec_)
+        steps = min(args.engine_steps, ref.num_frames - 1)
+        ctrl = np.repeat(ref.qpos[1 : steps + 1, 7:], S, axis=0)[None].repeat(n, axis=0)
+        datas = [mujoco.MjData(m) for _ in range(args.threads)]
+        with mujoco.rollout.Rollout(nthread=args.threads) as r:
+            r.rollout(m, datas, np.tile(x0, (n, 1)), ctrl[:, :S])  # warm-up
+            t0 = time.perf_counter()
+            r.rollout(m, datas, np.tile(x0, (n, 1)), ctrl)
+            c_s = time.perf_counter() - t0
+        env = HOIEnv([problem.spec] * args.newton_worlds, [problem.mesh] * args.newton_worlds, [ref] * args.newton_worlds, config, device="cpu")
+        env.reset()
+        zero = torch.zeros(args.newton_worlds, problem.spec.num_dofs)
+        env.step(zero)
+        t0 = time.perf_counter()
+        for _ in range(args.newton_steps):
+            env.step(zero)
+        w_s = time.perf_counter() - t0
+        result["engines"] = {
+            "mujoco_c_rollout": {"worlds": n, "threads": args.threads, "physics_steps_per_s": round(n * steps * S / c_s)},
+            "newton_mujoco_warp_cpu": {"worlds": args.newton_worlds, "physics_steps_per_s": round(args.newton_worlds * args.newton_steps * S / w_s)},
+        }
+        result["engines"]["ratio_c_over_warp"] = round(result["engines"]["mujoco_c_rollout"]["physics_steps_per_s"]
+                                                       / max(result["engines"]["newton_mujoco_warp_cpu"]["physics_steps_per_s"], 1), 1)
+    return result
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="bench", required=True)
@@ -876,6 +956,17 @@ def main() -> None:
     ph.add_argument("--config", help="PhysicsConfig overrides as JSON (default: the paper's numbers)")
     ph.add_argument("--problems", help="inputs file: read it (GPU machine) or, with --prepare-only, write it")
     ph.add_argument("--prepare-only", action="store_true", help="only build the inputs (needs the body model) into --problems")
+    pc = sub.add_parser("physics-cpu", help="the mpc controller on the synthetic set, and C engine vs MuJoCo Warp steps/s on the CPU")
+    pc.add_argument("--frames", type=int, default=300)
+    pc.add_argument("--motions", nargs="+", default=["lift/box", "lift/cylinder", "carry/box", "carry/cylinder", "push/box", "push/chair", "sit/chair"],
+                    help="synthetic motion/object pairs")
+    pc.add_argument("--seeds", nargs="+", type=int, default=[0])
+    pc.add_argument("--config", help="PhysicsConfig overrides as JSON, e.g. '{\"mpc\": {\"samples\": 32}}'")
+    pc.add_argument("--threads", type=int, default=2, help="threads of the C engine's rollouts (engine throughput)")
+    pc.add_argument("--engine-worlds", type=int, default=64, help="parallel rollouts of the C engine (engine throughput)")
+    pc.add_argument("--engine-steps", type=int, default=60, help="control steps per rollout (0: skip the engine comparison)")
+    pc.add_argument("--newton-worlds", type=int, default=8)
+    pc.add_argument("--newton-steps", type=int, default=20)
     hu = sub.add_parser("human")
     hu.add_argument("--frames", type=int, default=90, help="frames of each synthetic sequence")
     hu.add_argument("--motions", nargs="+", default=["lift/box", "carry/box", "push/box", "sit/chair"], help="synthetic motion/object pairs")
@@ -922,7 +1013,7 @@ def main() -> None:
     args = p.parse_args()
     if args.bench == "physics" and args.prepare_only and not args.problems:
         p.error("--prepare-only needs --problems FILE")
-    benches = {"bench_contract": bench_contract, "bench_runner": bench_runner, "bench_physics": bench_physics, "bench_human": bench_human, "bench_object": bench_object,
+    benches = {"bench_contract": bench_contract, "bench_runner": bench_runner, "bench_physics": bench_physics, "bench_physics-cpu": bench_physics_cpu, "bench_human": bench_human, "bench_object": bench_object,
                "bench_human-fit": bench_human_fit, "bench_object-track": bench_object_track}
     result = benches[f"bench_{args.bench}"](args)
     result["machine"] = machine()

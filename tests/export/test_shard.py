@@ -15,6 +15,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from hahoi_batch import schema
 from hahoi_batch.dataset import open_dataset
 from hahoi_batch.export.atomic import sha256_file
 from hahoi_batch.export.shard import DatasetError, DatasetWriter
@@ -100,9 +101,9 @@ def test_cli_exit_codes(dataset_root, tmp_path):
 
 def test_dataset_json_names_version_and_refuses_other_major(dataset_copy):
     meta = json.loads((dataset_copy / "dataset.json").read_text())
-    assert meta["schema_version"] == "1.0.0"
+    assert meta["schema_version"] == schema.SCHEMA_VERSION
     manifest = json.loads((dataset_copy / SHARD / "manifest.json").read_text())
-    assert manifest["schema_version"] == "1.0.0"
+    assert manifest["schema_version"] == schema.SCHEMA_VERSION
     meta["schema_version"] = "2.0.0"
     (dataset_copy / "dataset.json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match="2.0.0 is not supported"):
@@ -152,9 +153,9 @@ def test_accepts_added_optional_column_of_later_minor(dataset_copy):
     )
     assert any("unexpected column" in l for l in _lines(dataset_copy / SHARD))
     manifest = json.loads((shard / "manifest.json").read_text())
-    manifest["schema_version"] = "1.1.0"
+    manifest["schema_version"] = "1.2.0"
     (shard / "manifest.json").write_text(json.dumps(manifest))
-    # the shard alone is valid under 1.1.0; the dataset's manifest hash is now stale, nothing else
+    # the shard alone is valid under a later minor version (1.2.0); the dataset's manifest hash is now stale, nothing else
     assert validate(shard).ok, validate(shard).lines()
     ds = open_dataset(dataset_copy)
     assert "extra_score" not in ds.load(ds.sequence_ids[0])

@@ -136,6 +136,7 @@ class FeedForwardConfig(Strict):
     contact_margin: float = Field(0.01, ge=0, le=0.05, description="Geoms closer than this [m] in the reference may carry contact force.")
     friction: float = Field(0.8, gt=0, description="Friction-pyramid coefficient of the planned contact forces (kept below the simulated friction for margin).")
     regularization: float = Field(1e-3, ge=0, description="Weight of the squared contact forces (in body weights) against the force balance.")
+    grip: float = Field(0.0, ge=0, description="Each hand in contact with a held object presses with at least this many times the object's weight (normal force), so the grasp holds against slip.")
 
 
 class MPCConfig(Strict):

@@ -81,6 +81,8 @@ def feed_forward(world: MjcWorld, reference: Reference, fps: float, config: Feed
     residual = np.zeros(T)
     body_mass = float(spec.total_mass)
     scale = 1.0 / (body_mass * 9.81)  # balance rows in units of body weight
+    hand_bodies = [set(int(b) for b in world.link_body[spec.hand_links[s]]) for s in (0, 1)]
+    grip = config.grip * float(world.model.body_mass[world.object_body]) * 9.81 * scale  # per hand, body weights
     for t in range(T):
         d_inv.qpos[:] = d.qpos[:] = mq[t]
         d_inv.qvel[:] = mv[t]
@@ -88,11 +90,15 @@ def feed_forward(world: MjcWorld, reference: Reference, fps: float, config: Feed
         mujoco.mj_inverse(m_inv, d_inv)
         need = d_inv.qfrc_inverse.copy()  # (nv,) generalised force the motion needs
         mujoco.mj_fwdPosition(m, d)  # kinematics and contacts at the reference pose
-        cols = []
+        cols, hand_of = [], []
         for c in d.contact[: d.ncon]:
             if c.dist > contact_margin:
                 continue
             b1, b2 = int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])
+            side = -1
+            if world.object_body in (b1, b2):
+                other = b2 if b1 == world.object_body else b1
+                side = 0 if other in hand_bodies[0] else 1 if other in hand_bodies[1] else -1
             frame = np.asarray(c.frame).reshape(3, 3)  # rows: normal (from geom1 to geom2), tangents
             # generalised force of a unit world force f on b2 at p (and -f on b1)
             G = np.zeros((nv, 3))
@@ -102,17 +108,27 @@ def feed_forward(world: MjcWorld, reference: Reference, fps: float, config: Feed
                 mujoco.mj_jac(m, d, jacp, None, c.pos, b)
                 G += sign * jacp.T
             cols.append(G @ (edges @ frame).T)  # (nv, 4)
+            hand_of.append(side)
         f_gen = np.zeros(nv)
         if cols:
             A = np.concatenate(cols, axis=1)  # (nv, 4C)
-            # unknowns in units of body weight, so the regularisation is unit-less too
-            A_rows = A[rows]
-            b_rows = need[rows] * scale
+            # unknowns in units of body weight, so the regularisation is unit-less too; a grasping
+            # hand presses with at least ``grip`` x the object's weight (spread over its contacts):
+            # beta = beta_min + beta', beta' >= 0
             k = A.shape[1]
+            hand = np.repeat(np.asarray(hand_of), 4)
+            beta_min = np.zeros(k)
+            if (hand >= 0).any() and reference.hand_contact[t].max() > 0.5:
+                for s in (0, 1):
+                    on = hand == s
+                    if on.any():
+                        beta_min[on] = grip / on.sum()
+            A_rows = A[rows]
+            b_rows = need[rows] * scale - A_rows @ beta_min
             A_reg = np.concatenate([A_rows, np.sqrt(regularization) * np.eye(k)], axis=0)
-            b_reg = np.concatenate([b_rows, np.zeros(k)])
+            b_reg = np.concatenate([b_rows, -np.sqrt(regularization) * beta_min])
             beta, _ = nnls(A_reg, b_reg, maxiter=20 * k)
-            f_gen = A @ beta / scale
+            f_gen = A @ (beta + beta_min) / scale
         residual[t] = float(np.linalg.norm((need - f_gen)[rows]))
         torque[t] = (need - f_gen)[6 : 6 + D]
     torque = np.clip(torque, -spec.effort_limit, spec.effort_limit)
