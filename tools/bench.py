@@ -862,6 +862,7 @@ def bench_physics_cpu(args) -> dict:
     Newton + MuJoCo Warp on Warp's cpu device (``HOIEnv``, PD replay), physics steps per second."""
     import mujoco
     import mujoco.rollout
+    import numpy as np
     import torch
 
     from hahoi_batch.bodies import load_body

@@ -1,5 +1,10 @@
 """Physics stage: project kinematic sequences (tau*) through simulation (tau_phys).
 
+``config.controller`` picks the method. ``mpc`` (the CPU method, ``project_one_mpc``): per
+sequence, the humanoid and hulls as below, the world in MuJoCo's C engine (``mjc``), feed-forward
+targets from inverse dynamics (``inverse``) and predictive sampling (``mpc``); it records what is
+needed to replay the rollout (``structures.Simulation``). ``ppo`` (the paper's, on Newton):
+
 ``project(sequences, body, config)`` builds, per sequence, the simulated humanoid of its body shape
 (``mjcf.build_humanoid_mjcf``: one topology for all) and the object's convex hulls
 (``collision.decompose`` within ``CollisionConfig``'s limits, unless the mesh has hulls), packs
@@ -12,9 +17,13 @@ object poses: a ``Trajectory`` of kind ``physics`` is added to each sequence, wi
   ``simulated``;
 * contacts: the hand parts (``left_hand`` / ``right_hand``) from the simulated hand-object contact
   forces (``ContactSensingConfig.force_threshold``), every other part False (not sensed);
-* the same frame count as the kinematic trajectory: when the rollout terminates early (a failure),
-  the simulation simply continues under the policy to the end of the reference, so the frames after
-  the failure are physically valid but no longer track; ``physics_success`` is then False.
+* the same frame count as the kinematic trajectory.
+
+Only a rollout that tracks the whole reference becomes a ``physics`` trajectory. A failed one
+(``physics_success`` False) or a reference that cannot be simulated (``InfeasibleReference``: one
+frame; ``mjc.first_frame_problem``: starting fallen, inside the floor or the object) leaves the
+sequence without one, with ``Sequence.simulation.status`` ``failed`` / ``infeasible`` and its
+``reason``: not simulation-ready, and not an exception (a retry would not change it).
 
 References are simulated at ``sim.control_fps``: a sequence at another frame rate is resampled to
 the control rate (positions linearly, rotations by slerp, contact flags nearest) and the rollout is
