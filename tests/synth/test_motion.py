@@ -268,3 +268,21 @@ def test_every_motion_and_object_runs_short_and_long(body):
         assert tr.num_frames == frames
         assert np.isfinite(tr.body.joint_rot).all() and np.isfinite(tr.object.pos).all()
         assert tr.body.joint_pos[:, :, 2].min() > -0.02
+
+
+def test_gait_keeps_the_weight_over_the_stance_foot():
+    """While one foot swings the pendulum path leans over the other (zero-moment point on the
+    stance foot), and it stays at the feet's midpoint while both stand."""
+    from hahoi_batch.synth.motion import _balanced_xy
+
+    fps, T = 30.0, 90
+    ankle = np.zeros((T, 2, 2))
+    ankle[:, 0, 0], ankle[:, 1, 0] = 0.1, -0.1  # feet 0.2 m apart along x, standing still
+    swinging = np.zeros((T, 2), dtype=bool)
+    swinging[30:45, 1] = True  # foot 1 lifts for 0.5 s: foot 0 bears the weight
+    path = _balanced_xy(ankle, swinging, 0.9, fps)
+    assert abs(path[0, 0]) < 1e-6 and abs(path[-1, 0]) < 1e-6  # both feet down at the ends
+    assert path[37, 0] > 0.05  # mid-swing: well over the stance foot (at x = 0.1)
+    assert np.all(path[:, 0] <= 0.1 + 1e-6)  # never beyond it
+    still = _balanced_xy(ankle, np.zeros((T, 2), dtype=bool), 0.9, fps)
+    np.testing.assert_allclose(still, 0.0, atol=1e-12)
