@@ -143,6 +143,8 @@ class Observer:
 
     def failed(self, obs: dict) -> bool:
         t = self.config.termination
+        if not (np.isfinite(obs["body_error"]) and np.isfinite(obs["object_error"])):
+            return True  # the simulation diverged
         return obs["body_error"] > t.max_body_error or obs["object_error"] > t.max_object_error or obs["root_height"] < t.min_root_height
 
 

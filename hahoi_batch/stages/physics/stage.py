@@ -275,9 +275,12 @@ def _physics_trajectory(seq: Sequence, problem: Problem, roll: Rollout, s: int, 
 
 def _not_ready(seq: Sequence, status: str, reason: str, controller: str, engine: str, report: dict | None = None) -> tuple[Sequence, dict]:
     """``seq`` without a physics trajectory, marked not simulation-ready with ``reason``."""
+    def finite(key):
+        v = (report or {}).get(key)
+        return v if v is not None and np.isfinite(v) else None
+
     qc = dict(seq.qc)
-    qc.update(physics_success=False, physics_body_error=(report or {}).get("physics_body_error"),
-              physics_object_error=(report or {}).get("physics_object_error"))
+    qc.update(physics_success=False, physics_body_error=finite("physics_body_error"), physics_object_error=finite("physics_object_error"))
     sim = Simulation(status=status, reason=reason, controller=controller, engine=engine)
     trajectories = {k: v for k, v in seq.trajectories.items() if k != "physics"}
     return replace(seq, trajectories=trajectories, qc=qc, simulation=sim), {**(report or {}), "physics_success": False, "failure": reason}
@@ -286,7 +289,9 @@ def _not_ready(seq: Sequence, status: str, reason: str, controller: str, engine:
 def _failure_reason(report: dict, config: PhysicsConfig) -> str:
     t = config.termination
     at = report["terminated_at"]
-    if report["max_body_error"] > t.max_body_error:
+    if not (np.isfinite(report["max_body_error"]) and np.isfinite(report["max_object_error"])):
+        what = "the simulation diverged (non-finite state)"
+    elif report["max_body_error"] > t.max_body_error:
         what = f"mean body error {report['max_body_error']:.2f} m > {t.max_body_error} m"
     elif report["max_object_error"] > t.max_object_error:
         what = f"object error {report['max_object_error']:.2f} m > {t.max_object_error} m"
