@@ -68,6 +68,7 @@ class SimConfig(Strict):
     impratio: float = Field(10.0, ge=1, description="MuJoCo frictional-to-normal impedance ratio (> 1 makes friction stiffer, reducing slip of held objects).")
     nconmax: int = Field(160, ge=8, description="Contact points per world the solver can hold (overflow is dropped silently: size generously).")
     njmax: int = Field(800, ge=32, description="Constraint rows per world (contacts x 3 for elliptic / x 4 for pyramidal cones, + joint limits).")
+    hand_contact_timeconst: float | None = Field(None, gt=0, description="MuJoCo contact time constant [s] (solref[0]) of the hand links' geoms (MuJoCo's default 0.02 elsewhere). Softer hand contacts stop a penetrating fingertip from kicking a light object away at depth / timeconst m/s. Applied by the mujoco engine only (controller mpc).")
     use_cuda_graph: bool = Field(True, description="Capture the substep loop in a CUDA graph on CUDA devices.")
     device: str | None = Field(None, description="Warp device ('cpu', 'cuda:0'); None = Warp's default device.")
 

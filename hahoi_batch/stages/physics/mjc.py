@@ -57,6 +57,9 @@ def convert_model(spec: HumanoidSpec, mesh: ObjectMesh, config: PhysicsConfig):
     )
     m = solver.mj_model
     m.opt.timestep = sim.sim_dt
+    if sim.hand_contact_timeconst is not None:
+        hands = np.isin(np.asarray(m.geom_bodyid), 1 + np.asarray(spec.hand_links).reshape(-1))
+        m.geom_solref[hands, 0] = sim.hand_contact_timeconst
     D = spec.num_dofs
     if m.nu != D or m.nq != 7 + D + 7 or m.nbody != spec.num_links + 2:
         raise RuntimeError(f"unexpected MuJoCo model layout: nq {m.nq}, nu {m.nu}, nbody {m.nbody} for {D} hinges")
