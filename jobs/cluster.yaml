@@ -12,7 +12,7 @@ stages:
   ingest: {resources: {num_cpus: 1, memory_mb: 2048}}
   synth: {resources: {num_cpus: 1}}
   # one GPU per physics task: 512 Newton worlds per sequence, the paper's PPO defaults
-  physics: {resources: {num_cpus: 4, num_gpus: 1, memory_mb: 16384}, sim: {device: "cuda:0"}}
+  physics: {resources: {num_cpus: 4, num_gpus: 1, memory_mb: 16384}, controller: ppo, sim: {device: "cuda:0"}}
   export: {resources: {num_cpus: 2, memory_mb: 4096}}
   # GPU stages join here as they land, e.g. human: {resources: {num_cpus: 2, num_gpus: 0.25}}
 retries: {max_attempts: 3, backoff_s: 2.0}
