@@ -22,7 +22,7 @@ class HumanoidConfig(Strict):
     density: float = Field(1000.0, gt=0, description="Human body density [kg/m^3] (soft tissue ~1000-1060); link masses = part volume x density, so mass follows the shape.")
     mass_grid_pitch: float = Field(0.0125, gt=0.002, le=0.05, description="Grid spacing [m] of the interior samples that give each link's volume, centre of mass and inertia.")
     min_link_samples: int = Field(40, ge=1, description="Links with fewer interior samples (fingers, thumb, toes) take mass and inertia from their fitted collision geometry instead.")
-    friction: float = Field(1.0, gt=0, description="Sliding friction coefficient of the humanoid's geoms (MuJoCo takes the max of the two geoms of a contact).")
+    friction: float = Field(2.0, gt=0, description="Sliding friction coefficient of the humanoid's geoms (MuJoCo takes the max of the two geoms of a contact). Above skin's ~1 because the hands are flat boxes: the grip that wrapping fingers give a real hand has to come from friction (at 1.0 carried boxes slid out of the palms; synthetic set, docs/benchmarks.md).")
     self_collisions: bool = Field(False, description="Collide the humanoid's links with each other (off: reference motions often graze, and contact-rich self-collision slows the solver).")
     kp_load_per_kg: float = Field(15.0, gt=0, description="PD stiffness of load-bearing joints (legs, spine, chest) per kg of total body mass [N m/rad/kg]: ~1000 N m/rad at 70 kg, enough to stand on PD alone.")
     kp_free_per_kg: float = Field(60.0, gt=0, description="PD stiffness of the other joints (neck, head, arms, hands) per kg of the mass they carry (subtree mass) [N m/rad/kg].")

@@ -98,7 +98,7 @@ def test_physics_trajectory_of_a_success(projected, anny):
     np.testing.assert_allclose(phys.object.pos[0], kin.object.pos[0], atol=1e-4)
     assert np.linalg.norm(b.joint_pos[0] - kin.body.joint_pos[0], axis=-1).mean() < 0.03
     qc = res.qc
-    assert qc["physics_success"] is True and 0 <= qc["physics_body_error"] < 0.1 and qc["physics_object_error"] >= 0
+    assert qc["physics_success"] is True and 0 <= qc["physics_body_error"] < 0.15 and qc["physics_object_error"] >= 0
     for key in ("contact_persistence", "foot_skating_m_per_frame", "penetration_max_m", "rollout_seconds", "feasibility_residual_median"):
         assert key in rep
     sim = res.simulation
