@@ -72,6 +72,11 @@ class SimConfig(Strict):
     use_cuda_graph: bool = Field(True, description="Capture the substep loop in a CUDA graph on CUDA devices.")
     device: str | None = Field(None, description="Warp device ('cpu', 'cuda:0'); None = Warp's default device.")
 
+    def solver_options(self) -> dict:
+        """Keyword arguments of ``newton.solvers.SolverMuJoCo`` (both engines get these)."""
+        return {"solver": "newton", "integrator": self.integrator, "cone": self.cone, "impratio": self.impratio,
+                "iterations": self.iterations, "ls_iterations": self.ls_iterations, "njmax": self.njmax, "nconmax": self.nconmax}
+
     @property
     def sim_dt(self) -> float:
         """Physics step [s]."""

@@ -243,18 +243,7 @@ class HOIEnv:
                     f"sim dt {sim.sim_dt:.4g} s is unstable for the humanoid's PD gains (sqrt(kp/armature) dt = {worst:.2f} > 2): "
                     "raise sim.substeps or rebuild the humanoid with a larger humanoid.armature_dt"
                 )
-        self.solver = newton.solvers.SolverMuJoCo(
-            self.model,
-            use_mujoco_cpu=False,
-            solver="newton",
-            integrator=sim.integrator,
-            cone=sim.cone,
-            impratio=sim.impratio,
-            iterations=sim.iterations,
-            ls_iterations=sim.ls_iterations,
-            njmax=sim.njmax,
-            nconmax=sim.nconmax,
-        )
+        self.solver = newton.solvers.SolverMuJoCo(self.model, use_mujoco_cpu=False, **sim.solver_options())
         self.state = self.model.state()
         self.control = self.model.control()
         newton.eval_fk(self.model, self.model.joint_q, self.model.joint_qd, self.state)

@@ -43,18 +43,7 @@ def convert_model(spec: HumanoidSpec, mesh: ObjectMesh, config: PhysicsConfig):
 
     sim = config.sim
     model = build_model([spec], [mesh], config, device="cpu")
-    solver = newton.solvers.SolverMuJoCo(
-        model,
-        use_mujoco_cpu=True,
-        solver="newton",
-        integrator=sim.integrator,
-        cone=sim.cone,
-        impratio=sim.impratio,
-        iterations=sim.iterations,
-        ls_iterations=sim.ls_iterations,
-        njmax=sim.njmax,
-        nconmax=sim.nconmax,
-    )
+    solver = newton.solvers.SolverMuJoCo(model, use_mujoco_cpu=True, **sim.solver_options())
     m = solver.mj_model
     m.opt.timestep = sim.sim_dt
     if sim.hand_contact_timeconst is not None:

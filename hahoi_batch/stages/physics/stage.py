@@ -326,10 +326,10 @@ def _rollout_of(tracked) -> Rollout:
 
 def _settings(config: PhysicsConfig) -> dict:
     sim = config.sim
-    return {"sim_dt": sim.sim_dt, "control_fps": sim.control_fps, "substeps": sim.substeps, "integrator": sim.integrator,
-            "cone": sim.cone, "impratio": sim.impratio, "iterations": sim.iterations, "ls_iterations": sim.ls_iterations,
+    return {"sim_dt": sim.sim_dt, "control_fps": sim.control_fps, "substeps": sim.substeps, **sim.solver_options(),
             "ground_friction": sim.ground_friction, "humanoid_friction": config.humanoid.friction,
-            "object_friction": config.object.friction, "gravity": [0.0, 0.0, -9.81]}
+            "object_friction": config.object.friction, "hand_contact_timeconst": sim.hand_contact_timeconst,
+            "gravity": [0.0, 0.0, -9.81]}
 
 
 def project_one_mpc(seq: Sequence, body: BodyModel, config: PhysicsConfig, progress=None) -> tuple[Sequence, dict]:
