@@ -119,8 +119,7 @@ def _cmd_export(args) -> int:
     body = _body(ds.body_model["name"], args.body_model_dir, args.body_gender)
     out = Path(args.out)
     n = skipped = 0
-    for sid in ds.sequence_ids:
-        failure = ds.info(sid).get("physics_failure")
+    for sid, failure in zip(ds.sequence_ids, ds.sequences["physics_failure"].to_pylist()):
         if failure and not args.include_failed:
             skipped += 1
             print(f"skipped {sid}: not simulation-ready ({failure})", file=sys.stderr)

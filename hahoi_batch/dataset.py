@@ -249,18 +249,11 @@ def replay(sim: Simulation) -> np.ndarray:
     step (humanoid root position, wxyz quaternion, hinges, then the object's position and wxyz
     quaternion), Tc = len(sim.controls) + 1. Needs ``mujoco`` (the version in
     ``sim.mujoco_version`` for bit-identical results)."""
-    import os
-    import tempfile
-
     import mujoco
 
-    if not sim.model_mjb.size or not sim.initial_state.size:
-        raise ValueError(f"this simulation record ({sim.controller} on {sim.engine}) holds no replayable model or state")
-    with tempfile.TemporaryDirectory() as tmp:
-        path = os.path.join(tmp, "model.mjb")
-        with open(path, "wb") as f:
-            f.write(np.asarray(sim.model_mjb, np.uint8).tobytes())
-        m = mujoco.MjModel.from_binary_path(path)
+    if not sim.initial_state.size:
+        raise ValueError(f"this simulation record ({sim.controller} on {sim.engine}) holds no initial state")
+    m = sim.mj_model()
     d = mujoco.MjData(m)
     mujoco.mj_setState(m, d, np.asarray(sim.initial_state, np.float64), mujoco.mjtState.mjSTATE_FULLPHYSICS)
     mujoco.mj_forward(m, d)

@@ -167,6 +167,23 @@ class Simulation:
     def sim_ready(self) -> bool:
         return self.status == "success"
 
+    @staticmethod
+    def mjb_of(model) -> np.ndarray:
+        """(n,) uint8 MJB bytes of a ``mujoco.MjModel`` (for ``model_mjb``)."""
+        import mujoco
+
+        buf = np.zeros(mujoco.mj_sizeModel(model), np.uint8)
+        mujoco.mj_saveModel(model, None, buf)
+        return buf
+
+    def mj_model(self):
+        """The stored ``mujoco.MjModel`` (needs ``mujoco``; ``mujoco_version`` for bit-identical steps)."""
+        import mujoco
+
+        if not self.model_mjb.size:
+            raise ValueError(f"this simulation record ({self.controller} on {self.engine}) holds no MuJoCo model")
+        return mujoco.MjModel.from_binary_path("model.mjb", {"model.mjb": np.asarray(self.model_mjb, np.uint8).tobytes()})
+
 
 @dataclass
 class Sequence:

@@ -868,8 +868,7 @@ def bench_physics_cpu(args) -> dict:
     from hahoi_batch.bodies import load_body
     from hahoi_batch.stages.physics.config import PhysicsConfig
     from hahoi_batch.stages.physics.env import HOIEnv
-    from hahoi_batch.stages.physics.mjc import MjcWorld
-    from hahoi_batch.stages.physics.mpc import reset_data
+    from hahoi_batch.stages.physics.mjc import MjcWorld, reset_data
     from hahoi_batch.stages.physics.stage import prepare, project_with_reports
     from hahoi_batch.synth.motion import SynthSpec, generate
 

@@ -60,8 +60,8 @@ class MjcWorld:
     """A converted world and its index maps. B links, D hinges.
 
     model: the ``MjModel``; link_body: (B,) MuJoCo body id of each link; object_body: the object's
-    body id; hand_geoms: (2, k) geom ids of the left / right hand links; object_geoms: the object's
-    geom ids; object_com: (3,) object centre of mass in its frame [m].
+    body id; hand_geoms: (2, k) geom ids of the left / right hand links; object_com: (3,) object
+    centre of mass in its frame [m].
     """
 
     model: object
@@ -69,7 +69,6 @@ class MjcWorld:
     link_body: np.ndarray
     object_body: int
     hand_geoms: tuple[np.ndarray, np.ndarray]
-    object_geoms: np.ndarray
     object_com: np.ndarray
 
     @classmethod
@@ -86,17 +85,10 @@ class MjcWorld:
             link_body=link_body,
             object_body=object_body,
             hand_geoms=hands,
-            object_geoms=np.flatnonzero(geom_body == object_body),
             object_com=np.asarray(m.body_ipos[object_body], dtype=np.float64).copy(),
         )
 
     # --- state -----------------------------------------------------------------------------------
-
-    @property
-    def nstate(self) -> int:
-        import mujoco
-
-        return mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
 
     def to_mj(self, qpos: np.ndarray, qvel: np.ndarray, object_pose: np.ndarray, object_vel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Newton-layout humanoid (7 + D) / (6 + D) and object pose (7) / COM velocity (6) ->
@@ -125,17 +117,25 @@ class MjcWorld:
         return np.concatenate([mq[..., 7 + D : 10 + D], _xyzw(mq[..., 10 + D : 14 + D])], axis=-1)
 
 
+def reset_data(world: MjcWorld, reference, frame: int = 0):
+    """A new ``MjData`` in the state of ``reference`` (an ``env.Reference``) at ``frame``
+    (positions, velocities, forward pass)."""
+    import mujoco
+
+    d = mujoco.MjData(world.model)
+    r = reference
+    d.qpos[:], d.qvel[:] = world.to_mj(r.qpos[frame], r.qvel[frame], r.object_pose[frame], r.object_vel[frame])
+    mujoco.mj_forward(world.model, d)
+    return d
+
+
 def first_frame_problem(world: MjcWorld, reference, config: PhysicsConfig) -> str | None:
     """Why ``reference`` (an ``env.Reference``) cannot start a simulation, or None: its first
     frame has the root below ``termination.min_root_height`` or the humanoid deeper than
     ``termination.max_initial_penetration`` in the floor or the object."""
-    import mujoco
-
     t = config.termination
     m = world.model
-    d = mujoco.MjData(m)
-    d.qpos[:], d.qvel[:] = world.to_mj(reference.qpos[0], reference.qvel[0], reference.object_pose[0], reference.object_vel[0])
-    mujoco.mj_forward(m, d)
+    d = reset_data(world, reference, 0)
     root = float(d.xpos[world.link_body[0], 2])
     if root < t.min_root_height:
         return f"the reference starts with the root at {root:.3f} m, below termination.min_root_height {t.min_root_height} m"

@@ -24,7 +24,7 @@ import numpy as np
 
 from hahoi_batch.stages.physics.config import PhysicsConfig
 from hahoi_batch.stages.physics.env import Reference
-from hahoi_batch.stages.physics.mjc import MjcWorld
+from hahoi_batch.stages.physics.mjc import MjcWorld, reset_data
 
 _UNPERTURBED = ("finger", "thumb", "toes")
 _ARM = ("clavicle", "upper_arm", "forearm", "hand", "neck", "head")
@@ -146,17 +146,6 @@ class Observer:
         if not (np.isfinite(obs["body_error"]) and np.isfinite(obs["object_error"])):
             return True  # the simulation diverged
         return obs["body_error"] > t.max_body_error or obs["object_error"] > t.max_object_error or obs["root_height"] < t.min_root_height
-
-
-def reset_data(world: MjcWorld, reference: Reference, frame: int = 0):
-    """A new ``MjData`` in the reference state at ``frame`` (positions, velocities, forward pass)."""
-    import mujoco
-
-    d = mujoco.MjData(world.model)
-    r = reference
-    d.qpos[:], d.qvel[:] = world.to_mj(r.qpos[frame], r.qvel[frame], r.object_pose[frame], r.object_vel[frame])
-    mujoco.mj_forward(world.model, d)
-    return d
 
 
 def _collect(obs: list[dict], controls: list[np.ndarray], initial_state: np.ndarray, terminated_at: int, D: int) -> Tracked:

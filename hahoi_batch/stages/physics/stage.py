@@ -41,7 +41,6 @@ position error [m]). Figures that are not schema columns go to the per-sequence 
 from __future__ import annotations
 
 import os
-import tempfile
 import time
 from dataclasses import dataclass
 
@@ -367,13 +366,9 @@ def project_one_mpc(seq: Sequence, body: BodyModel, config: PhysicsConfig, progr
         feasibility_residual_median=None if feasibility is None else float(np.median(feasibility)),
         feasibility_residual_max=None if feasibility is None else float(np.max(feasibility)),
     )
-    with tempfile.TemporaryDirectory() as tmp:
-        path = os.path.join(tmp, "model.mjb")
-        mujoco.mj_saveModel(world.model, path, None)
-        mjb = np.frombuffer(open(path, "rb").read(), dtype=np.uint8).copy()
     sim = Simulation(
         status="success" if report["physics_success"] else "failed", reason=None, controller="mpc", engine="mujoco",
-        mujoco_version=mujoco.__version__, model_mjb=mjb, mjcf=problem.spec.mjcf, control_fps=fps_c,
+        mujoco_version=mujoco.__version__, model_mjb=Simulation.mjb_of(world.model), mjcf=problem.spec.mjcf, control_fps=fps_c,
         substeps=config.sim.substeps, initial_state=tracked.initial_state, controls=tracked.controls.astype(np.float32),
         settings=_settings(config),
     )

@@ -10,8 +10,8 @@ import torch
 from hahoi_batch.stages.physics.config import PhysicsConfig
 from hahoi_batch.stages.physics.env import HOIEnv
 from hahoi_batch.stages.physics.inverse import feed_forward
-from hahoi_batch.stages.physics.mjc import MjcWorld, first_frame_problem
-from hahoi_batch.stages.physics.mpc import replay, reset_data, track
+from hahoi_batch.stages.physics.mjc import MjcWorld, first_frame_problem, reset_data
+from hahoi_batch.stages.physics.mpc import replay, track
 from hahoi_batch.stages.physics.stage import prepare
 from hahoi_batch.synth.motion import SynthSpec, generate
 

@@ -156,7 +156,7 @@ def test_written_dataset_marks_sim_ready_and_replays(projected, anny, tmp_path, 
     stored = ds.load_sequence(good).trajectories["physics"]
     assert qpos.shape[0] == stored.num_frames
     _, spec = build_humanoid_mjcf(anny, stored.body.shape)
-    m = mujoco.MjModel.from_binary_path(_mjb(sim, tmp_path))
+    m = sim.mj_model()
     d = mujoco.MjData(m)
     worst = 0.0
     for t in range(len(qpos)):
@@ -172,12 +172,6 @@ def test_written_dataset_marks_sim_ready_and_replays(projected, anny, tmp_path, 
     err = capsys.readouterr().err
     assert "skipped 2 sequences that are not simulation-ready" in err
     assert sorted(p.name.split(".")[0] for p in (tmp_path / "pm").iterdir()) == [good, good]
-
-
-def _mjb(sim, tmp_path) -> str:
-    path = tmp_path / "model.mjb"
-    path.write_bytes(np.asarray(sim.model_mjb, np.uint8).tobytes())
-    return str(path)
 
 
 def test_bracket_of_one_sample():
