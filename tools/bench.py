@@ -886,7 +886,7 @@ def bench_physics_cpu(args) -> dict:
             (res,), (rep,) = project_with_reports([seq], body, config)
             part = {"sequence": seq.sequence_id, "success": bool(rep["physics_success"]), "seconds": round(time.perf_counter() - t0, 1),
                     "body_error_m": rep.get("physics_body_error"), "object_error_m": rep.get("physics_object_error"),
-                    "terminated_at": rep.get("terminated_at"), "failure": rep.get("failure")}
+                    "terminated_at": rep.get("terminated_at"), "rewinds": rep.get("rewinds"), "failure": rep.get("failure")}
             print("partial " + json.dumps(part), flush=True)
             result["sequences"].append(part)
     rows = result["sequences"]

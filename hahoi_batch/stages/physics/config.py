@@ -8,7 +8,7 @@ bullet, and section 6, physics success) and documented engineering choices elsew
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import ClassVar, Literal
 
 from pydantic import Field, model_validator
 
@@ -139,17 +139,18 @@ class FeedForwardConfig(Strict):
     (``inverse.feed_forward``), the nominal controls of the ``mpc`` controller."""
 
     enabled: bool = Field(True, description="Add the inverse-dynamics torques and the PD damping compensation to the reference targets (off: nominal = q_ref).")
-    contact_margin: float = Field(0.01, ge=0, le=0.05, description="Geoms closer than this [m] in the reference may carry contact force.")
+    contact_margin: float = Field(0.03, ge=0, le=0.05, description="Geoms closer than this [m] in the reference may carry contact force: covers the gap between the body mesh's hands, which the reference puts on the object, and the fitted hand boxes that are simulated (1-2 cm on the synthetic pushes).")
     friction: float = Field(0.8, gt=0, description="Friction-pyramid coefficient of the planned contact forces (kept below the simulated friction for margin).")
     regularization: float = Field(1e-3, ge=0, description="Weight of the squared contact forces (in body weights) against the force balance.")
     grip: float = Field(0.0, ge=0, description="Each hand in contact with a held object presses with at least this many times the object's weight (normal force), so the grasp holds against slip.")
 
 
 class MPCConfig(Strict):
-    """Receding-horizon predictive sampling over residual PD targets on MuJoCo's C engine (the
-    ``mpc`` controller, ``mpc.track``): each control step rolls out ``samples`` perturbations of
-    the current plan for ``horizon`` control steps from the simulated state, keeps the cheapest and
-    applies its first step (MuJoCo MPC's predictive sampling)."""
+    """Receding-horizon sampling over residual PD targets on MuJoCo's C engine (the ``mpc``
+    controller, ``mpc.track``): each control step rolls out ``samples`` perturbations of the
+    current plan for ``horizon`` control steps from the simulated state, moves the plan to the mean
+    of the ``elite`` cheapest and applies its first step; a drifting or failed simulation rewinds
+    and plans again. Defaults: measured on the synthetic set (docs/benchmarks.md)."""
 
     samples: int = Field(48, ge=1, description="Rollouts per control step (the current plan is one of them).")
     horizon: int = Field(15, ge=1, description="Planning horizon [control steps] (0.5 s at 30 Hz).")
@@ -160,6 +161,12 @@ class MPCConfig(Strict):
     w_body: float = Field(1.0, ge=0, description="Cost weight of the mean squared link position error [1/m^2].")
     w_root: float = Field(10.0, ge=0, description="Cost weight of the root position error [1/m^2] plus root orientation error (1 - <q, q_ref>^2).")
     w_object: float = Field(1.0, ge=0, description="Cost weight of the squared object position error [1/m^2].")
+    elite: int = Field(8, ge=1, description="The new plan is the mean of this many cheapest candidates (1: the cheapest, predictive sampling; > 1: a cross-entropy step).")
+    w_residual: float = Field(30.0, ge=0, description="Cost weight of the mean squared residual [1/rad^2] per horizon step: without it the plan random-walks in the hinges the tracking cost cannot see, until the posture fails (0 on the synthetic set: lifts fell after 80-260 frames).")
+    rewinds: int = Field(10, ge=0, description="Times per sequence the controller may go back ``rewind_frames`` and plan again with new samples, when the simulation fails or drifts past the rewind errors (the kept trajectory is still one continuous simulation: its controls replay exactly).")
+    rewind_frames: int = Field(15, ge=1, description="How far back [control steps] a rewind goes.")
+    rewind_body_error: float = Field(0.12, gt=0, description="Rewind (while rewinds are left) when the mean body position error exceeds this [m].")
+    rewind_object_error: float = Field(0.12, gt=0, description="Rewind (while rewinds are left) when the object position error exceeds this [m].")
     threads: int = Field(2, ge=1, description="Threads of ``mujoco.rollout`` (match the task's CPUs).")
     seed: int = Field(0, ge=0, description="Seed of the perturbations.")
 
@@ -186,6 +193,9 @@ class PhysicsConfig(StageConfig):
     dynamics feed-forward + predictive sampling on MuJoCo's C engine; one sequence at a time on
     the CPU, minutes per 300 frames on 2 cores)."""
 
+    scheduling_fields: ClassVar[frozenset[str]] = frozenset({"resources", "enabled", "batch_size"})
+
+    batch_size: int = Field(1, ge=1, description="Sequences per physics task. With ppo they train together: one policy over all their worlds in one Newton model, so a GPU holds batch_size x ppo.num_envs worlds (the paper's cross-sequence batching); with mpc they run one after another in the task. Not part of the cache key: a sequence projected in another batch is reused.")
     controller: Literal["ppo", "mpc"] = Field("ppo", description="ppo: residual PD policy trained with PPO on Newton worlds (GPU method, paper); mpc: feed-forward + predictive sampling on MuJoCo's C engine (CPU method).")
     humanoid: HumanoidConfig = HumanoidConfig()
     collision: CollisionConfig = CollisionConfig()

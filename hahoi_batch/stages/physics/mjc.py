@@ -131,14 +131,20 @@ def reset_data(world: MjcWorld, reference, frame: int = 0):
 
 def first_frame_problem(world: MjcWorld, reference, config: PhysicsConfig) -> str | None:
     """Why ``reference`` (an ``env.Reference``) cannot start a simulation, or None: its first
-    frame has the root below ``termination.min_root_height`` or the humanoid deeper than
-    ``termination.max_initial_penetration`` in the floor or the object."""
+    frame has the root below ``termination.min_root_height``, links the humanoid's pose puts more
+    than ``termination.max_body_error`` from the reference's on average, or the humanoid deeper
+    than ``termination.max_initial_penetration`` in the floor or the object."""
     t = config.termination
     m = world.model
     d = reset_data(world, reference, 0)
     root = float(d.xpos[world.link_body[0], 2])
     if root < t.min_root_height:
         return f"the reference starts with the root at {root:.3f} m, below termination.min_root_height {t.min_root_height} m"
+    # the hinge coordinates cannot reach the reference's link positions (limits, a bad fit)
+    err = float(np.linalg.norm(d.xpos[world.link_body] - reference.link_pos[0], axis=1).mean())
+    if err > t.max_body_error:
+        return (f"the humanoid cannot take the reference's first pose: its links are {err:.2f} m from the reference's on average "
+                f"(termination.max_body_error {t.max_body_error} m)")
     geom_body = np.asarray(m.geom_bodyid)
     humanoid = np.isin(geom_body, world.link_body)
     floor = obj = 0.0

@@ -1,4 +1,5 @@
-"""The CPU controller: predictive sampling over residual PD targets on MuJoCo's C engine.
+"""The CPU controller: sampling-based receding-horizon control over residual PD targets on MuJoCo's
+C engine.
 
 Per control step t -> t + 1 (one reference frame), from the simulated state:
 
@@ -8,12 +9,15 @@ Per control step t -> t + 1 (one reference frame), from the simulated state:
 3. every candidate is rolled out open-loop with ``mujoco.rollout`` (threads), PD targets
    nominal + residual, where the nominal is the inverse-dynamics feed-forward target
    (``inverse.feed_forward``) or the reference itself;
-4. the cheapest candidate (link, root and object tracking cost over the horizon) becomes the plan
-   and its first step is applied to the simulation.
+4. the new plan is the mean of the ``elite`` cheapest candidates (link, root and object tracking
+   cost over the horizon plus the residuals' size): a cross-entropy step, which with one elite is
+   MuJoCo MPC's predictive sampling; its first step is applied to the simulation;
+5. when the simulated state fails, or drifts past the rewind errors, the controller goes back
+   ``rewind_frames`` to the exact saved state and plans that stretch again (``rewinds`` times).
 
-This is MuJoCo MPC's predictive sampling; the residual PD action q_target = q_nominal + u is the
-same action space as the PPO policy's. The simulated trajectory, its PD targets and the initial
-state are returned, so the rollout can be replayed exactly (``replay``).
+The residual PD action q_target = q_nominal + u is the same action space as the PPO policy's. The
+kept trajectory is one continuous simulation: its PD targets and initial state are returned, and
+``replay`` reproduces it bit for bit.
 """
 
 from __future__ import annotations
@@ -50,7 +54,8 @@ class Tracked:
     (T, B, 3) [m]; hand_contact (T, 2) {0, 1}; body_error / object_error / root_height /
     penetration / reward (T,); controls (T - 1, D): the PD targets [rad] applied from frame t to
     t + 1; initial_state: MuJoCo ``mjSTATE_FULLPHYSICS`` state at frame 0; terminated_at: first
-    frame that met a failure criterion (-1: none; the rollout stops there).
+    frame that met a failure criterion (-1: none; the rollout stops there); rewinds: how often
+    the controller went back to plan a stretch again (``MPCConfig.rewinds``).
     """
 
     qpos: np.ndarray
@@ -65,6 +70,7 @@ class Tracked:
     controls: np.ndarray
     initial_state: np.ndarray
     terminated_at: int
+    rewinds: int = 0
 
     @property
     def length(self) -> int:
@@ -188,10 +194,15 @@ def track(world: MjcWorld, reference: Reference, nominal: np.ndarray, config: Ph
     terminated_at = 0 if observer.failed(obs[0]) else -1
     plan = np.zeros((H, D))
     w_body, w_root, w_obj = c.w_body, c.w_root, c.w_object
+    # rewinds: the exact simulation state (warm start included, so a replay of the kept controls
+    # from the initial state is bit-identical) and the plan at every frame simulated so far
+    exact = mujoco.mjtState.mjSTATE_INTEGRATION
+    saved = [(np.empty(mujoco.mj_stateSize(m, exact)), plan.copy())]
+    mujoco.mj_getState(m, d, saved[0][0], exact)
+    rewinds = 0
     with mujoco.rollout.Rollout(nthread=c.threads) as roller:
-        for t in range(T - 1):
-            if terminated_at >= 0:
-                break
+        t = 0
+        while t < T - 1 and terminated_at < 0:
             mujoco.mj_getState(m, d, x0, state_spec)
             plan = np.concatenate([plan[1:], plan[-1:]])
             noise = rng.standard_normal((N, K, D)) * sigma
@@ -200,7 +211,8 @@ def track(world: MjcWorld, reference: Reference, nominal: np.ndarray, config: Ph
             frames = np.minimum(np.arange(t + 1, t + 1 + H), T - 1)
             ctrl = np.clip(nominal[frames][None] + cand, lo, hi)  # (N, H, D)
             states, _ = roller.rollout(m, datas, np.tile(x0, (N, 1)), np.repeat(ctrl, S, axis=1))
-            cost = np.zeros(N)
+            # residual effort: without it the plan random-walks in the hinges the cost cannot see
+            cost = c.w_residual * (cand**2).mean(axis=2).sum(axis=1)
             for h, f in enumerate(frames):
                 q_ref = reference.qpos[f, 3:7]
                 q_ref_wxyz = np.array([q_ref[3], q_ref[0], q_ref[1], q_ref[2]])
@@ -212,19 +224,40 @@ def track(world: MjcWorld, reference: Reference, nominal: np.ndarray, config: Ph
                     e_root = ((lp[0] - reference.link_pos[f, 0]) ** 2).sum() + 1.0 - float(np.dot(scratch.xquat[world.link_body[0]], q_ref_wxyz)) ** 2
                     e_obj = ((scratch.xpos[world.object_body] - reference.object_pose[f, :3]) ** 2).sum()
                     cost[n] += w_body * e_body + w_root * e_root + w_obj * e_obj
-            best = int(np.argmin(cost))
-            plan = cand[best]
-            d.ctrl[:] = ctrl[best, 0]
-            controls.append(ctrl[best, 0].copy())
+            if c.elite > 1:
+                # cross-entropy step: the mean of the cheapest candidates; averaging cancels the
+                # noise in the many hinges the cost does not see, which argmin would keep
+                plan = cand[np.argsort(cost)[: c.elite]].mean(axis=0)
+            else:
+                plan = cand[int(np.argmin(cost))]
+            # float32 values: the replay record stores float32 targets, and a chaotic contact
+            # rollout would not survive their rounding (cm-level drift in 30 frames)
+            u = np.clip(nominal[frames[0]] + plan[0], lo, hi).astype(np.float32).astype(np.float64)
+            d.ctrl[:] = u
+            controls.append(u.copy())
             for _ in range(S):
                 mujoco.mj_step(m, d)
-            o = observer.read(d, t + 1)
+            t += 1
+            o = observer.read(d, t)
             obs.append(o)
-            if observer.failed(o):
-                terminated_at = t + 1
+            x = np.empty_like(saved[0][0])
+            mujoco.mj_getState(m, d, x, exact)
+            saved.append((x, plan.copy()))
+            drifting = o["body_error"] > c.rewind_body_error or o["object_error"] > c.rewind_object_error
+            if (observer.failed(o) or drifting) and rewinds < c.rewinds:
+                # go back and plan that stretch again with new samples (the rng has moved on)
+                rewinds += 1
+                t = max(0, t - c.rewind_frames)
+                del obs[t + 1 :], controls[t:], saved[t + 1 :]
+                mujoco.mj_setState(m, d, saved[t][0], exact)  # mj_step needs nothing else
+                plan = saved[t][1].copy()
+            elif observer.failed(o):
+                terminated_at = t
             if progress is not None:
-                progress(t + 1, T)
-    return _collect(obs, controls, initial_state, terminated_at, D)
+                progress(t, T)
+    tracked = _collect(obs, controls, initial_state, terminated_at, D)
+    tracked.rewinds = rewinds
+    return tracked
 
 
 def replay(world: MjcWorld, reference: Reference, initial_state: np.ndarray, controls: np.ndarray, config: PhysicsConfig) -> Tracked:

@@ -15,7 +15,7 @@ from hahoi_batch.stages.physics.mpc import replay, track
 from hahoi_batch.stages.physics.stage import prepare
 from hahoi_batch.synth.motion import SynthSpec, generate
 
-CFG = PhysicsConfig.model_validate({"controller": "mpc", "mpc": {"samples": 24, "horizon": 10}})
+CFG = PhysicsConfig.model_validate({"controller": "mpc"})  # the defaults (48 samples, 8 elites)
 
 
 @pytest.fixture(scope="module")
@@ -89,6 +89,8 @@ def test_first_frame_problems(lift):
     fallen = type(ref)(**{**ref.__dict__, "qpos": ref.qpos.copy()})
     fallen.qpos[:, 2] = 0.05
     assert "below termination.min_root_height" in first_frame_problem(world, fallen, CFG)
+    far = type(ref)(**{**ref.__dict__, "link_pos": ref.link_pos + np.array([1.0, 0.0, 0.0])})
+    assert "cannot take the reference's first pose" in first_frame_problem(world, far, CFG)
 
 
 def test_track_then_replay_reproduces_the_rollout(lift):
@@ -106,3 +108,18 @@ def test_track_then_replay_reproduces_the_rollout(lift):
     again = replay(world, ref, tracked.initial_state, tracked.controls, CFG)
     assert np.abs(again.link_pos - tracked.link_pos).max() < 1e-3
     assert np.abs(again.object_pose[:, :3] - tracked.object_pose[:, :3]).max() < 1e-3
+
+
+def test_rewinds_keep_one_replayable_simulation(lift):
+    """With a rewind threshold every frame exceeds, the controller spends its rewinds going back and
+    planning again; the trajectory it keeps still replays exactly from its initial state."""
+    _, problem, world = lift
+    ref = problem.reference
+    ff = feed_forward(world, ref, CFG.sim.control_fps, CFG.feedforward)
+    config = CFG.model_copy(update={"mpc": CFG.mpc.model_copy(update={"rewinds": 3, "rewind_frames": 2, "rewind_body_error": 1e-6})})
+    tracked = track(world, ref, ff.target, config)
+    assert tracked.rewinds == 3 and tracked.terminated_at == -1 and tracked.length == ref.num_frames
+    assert tracked.controls.shape == (ref.num_frames - 1, problem.spec.num_dofs)
+    again = replay(world, ref, tracked.initial_state, tracked.controls, config)
+    np.testing.assert_array_equal(again.link_pos, tracked.link_pos)  # bit-identical
+    np.testing.assert_array_equal(again.object_pose, tracked.object_pose)

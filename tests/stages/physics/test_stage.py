@@ -11,19 +11,14 @@ import pytest
 from hahoi_batch.export.shard import DatasetWriter
 from hahoi_batch.stages.physics.config import PhysicsConfig
 from hahoi_batch.stages.physics.ppo import Budget
-from hahoi_batch.stages.physics.stage import (
-    _bracket,
-    project,
-    project_with_reports,
-    resample_linear,
-    resample_nearest,
-    resample_quat,
-)
+from hahoi_batch.geometry.resample import bracket as _bracket
+from hahoi_batch.geometry.resample import resample_linear, resample_nearest, resample_quat
+from hahoi_batch.stages.physics.stage import project, project_with_reports
 from hahoi_batch.structures import TRACKER_MODES
 from hahoi_batch.synth.motion import SynthSpec, generate
 from hahoi_batch.validate import validate
 
-MPC = PhysicsConfig.model_validate({"controller": "mpc", "mpc": {"samples": 24, "horizon": 10}})
+MPC = PhysicsConfig.model_validate({"controller": "mpc"})  # the defaults (48 samples, 8 elites)
 LENIENT = {"termination": {"max_body_error": 5.0, "max_object_error": 5.0, "min_root_height": 0.0}}
 PPO = PhysicsConfig.model_validate(
     {"ppo": {"num_envs": 2, "actor_hidden": [32], "critic_hidden": [32], "minibatch_size": 8, "epochs": 1}, **LENIENT}
@@ -41,10 +36,10 @@ def _sequence(anny, motion="lift", frames=20, seed=1, fps=30.0):
 
 @pytest.fixture(scope="module")
 def projected(anny):
-    """A 40-frame lift that the mpc controller tracks, one it cannot (body error bound 1 mm) and
+    """A 40-frame lift that the mpc controller tracks, one it cannot (object error bound 1 mm) and
     a 1-frame reference (infeasible)."""
     ok = _sequence(anny, "lift", 40, 1)
-    strict = MPC.model_copy(update={"termination": MPC.termination.model_copy(update={"max_body_error": 0.001})})
+    strict = MPC.model_copy(update={"termination": MPC.termination.model_copy(update={"max_object_error": 0.001})})
     (good,), (good_rep,) = project_with_reports([ok], anny, MPC)
     (bad,), (bad_rep,) = project_with_reports([_sequence(anny, "carry", 20, 2)], anny, strict)
     short = _sequence(anny, "lift", 2, 5)
@@ -112,7 +107,7 @@ def test_failed_and_infeasible_are_not_sim_ready(projected):
         assert not res.sim_ready and "physics" not in res.trajectories
         assert res.simulation.status == status and res.qc["physics_success"] is False
         assert rep["physics_success"] is False and rep["failure"] == res.simulation.reason
-    assert "mean body error" in projected["failed"][1].simulation.reason
+    assert "object error" in projected["failed"][1].simulation.reason
     assert "1 frame" in projected["infeasible"][1].simulation.reason
 
 
@@ -180,13 +175,19 @@ def test_bracket_of_one_sample():
     np.testing.assert_allclose(resample_linear(np.array([0.0]), np.ones((1, 3)), np.array([0.0, 1.0])), np.ones((2, 3)))
 
 
-def test_ppo_path_reports_its_training(anny):
-    """The paper's controller (PPO on Newton worlds, Warp's cpu device) through the same stage."""
-    (res,), (rep,) = project_with_reports([_sequence(anny, "lift", 12, 1)], anny, PPO, budget=Budget(iterations=2))
-    assert rep["controller"] == "ppo" and rep["iterations"] == 2 and rep["worlds"] == 2
-    assert rep["env_steps"] == 2 * PPO.ppo.horizon * 2
-    assert res.simulation.controller == "ppo" and res.simulation.engine == "newton"
-    assert res.sim_ready == rep["physics_success"] and ("physics" in res.trajectories) == rep["physics_success"]
+def test_ppo_path_trains_a_batch_of_sequences(anny):
+    """The paper's controller (PPO on Newton worlds, Warp's cpu device) through the same stage, on
+    two sequences of different lengths and body shapes in one Newton model."""
+    seqs = [_sequence(anny, "lift", 12, 1), _sequence(anny, "carry", 16, 2)]
+    assert not np.allclose(seqs[0].trajectories["kinematic"].body.shape, seqs[1].trajectories["kinematic"].body.shape)
+    out, reps = project_with_reports(seqs, anny, PPO, budget=Budget(iterations=2))
+    for res, rep, seq in zip(out, reps, seqs):
+        assert rep["controller"] == "ppo" and rep["iterations"] == 2 and rep["worlds"] == 4  # 2 per sequence
+        assert rep["env_steps"] == 4 * PPO.ppo.horizon * 2
+        assert res.sequence_id == seq.sequence_id
+        assert res.simulation.controller == "ppo" and res.simulation.engine == "newton"
+        assert res.sim_ready == rep["physics_success"] and ("physics" in res.trajectories) == rep["physics_success"]
+    assert [r["control_frames"] for r in reps] == [12, 16]
 
 
 def test_resampling_helpers():
@@ -229,3 +230,13 @@ def test_cli_physics_writes_both_kinds(anny, tmp_path, capsys):
     info = ds.info("synth-lift-box-000004")
     assert info["kinds"] == (["kinematic", "physics"] if rc == 0 else ["kinematic"]) and info["sim_ready"] == (rc == 0)
     assert main(["physics", str(root), "--out", str(out)]) == 2  # refuses a non-empty output
+
+
+def test_inspect_groups_alike_failures():
+    from hahoi_batch.inspect import _reason_kind
+
+    assert _reason_kind("the rollout failed at control frame 58 of 90: object error 0.64 m > 0.5 m") == "the rollout failed: object error"
+    assert _reason_kind("the rollout failed at control frame 28 of 90: mean body error 0.52 m > 0.5 m") == "the rollout failed: mean body error"
+    a = _reason_kind("the reference starts with the humanoid 14.1 cm inside the object (termination.max_initial_penetration 3.0 cm)")
+    b = _reason_kind("the reference starts with the humanoid 9.2 cm inside the object (termination.max_initial_penetration 3.0 cm)")
+    assert a == b == "the reference starts with the humanoid N cm inside the object"
