@@ -35,6 +35,7 @@ import numpy as np
 from hahoi_batch.bodies.base import BodyModel
 from hahoi_batch.export.atomic import atomic_path
 from hahoi_batch.geometry import rotations as rot
+from hahoi_batch.geometry.resample import resample_linear, resample_quat
 from hahoi_batch.structures import DEFAULT_OBJECT_DENSITY, ObjectMesh, Sequence
 
 WORLD = "/World"
@@ -254,7 +255,11 @@ def write_scene(path: str | os.PathLike, seq: Sequence, body: BodyModel, kind: s
         ground.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(-half, -half, 0.0), Gf.Vec3f(half, half, 0.0)]))
         UsdPhysics.CollisionAPI.Apply(ground.GetPrim())
 
-        _write_humanoid(stage, names, parents, joints, quats)
+        sim = seq.simulation
+        if kind == "physics" and sim is not None and sim.model_mjb.size and sim.initial_state.size:
+            _write_simulated_humanoid(stage, sim, T, float(seq.fps))
+        else:
+            _write_humanoid(stage, names, parents, joints, quats)
         _write_object(stage, seq, traj.object.pos, traj.object.quat)
         _write_skeleton(stage, body, track.shape, names, parents, joints, quats)
         stage.GetRootLayer().Save()
@@ -273,6 +278,9 @@ def _animate(xformable, pos: np.ndarray, quat: np.ndarray) -> None:
     p = Vt.Vec3dArray.FromNumpy(np.ascontiguousarray(pos, np.float64))
     q = Vt.QuatfArray.FromNumpy(np.ascontiguousarray(quat, np.float32))  # xyzw memory layout
     t_attr, o_attr = translate.GetAttr(), orient.GetAttr()
+    if len(p):  # the first frame is also the default (un-timed) value: the pose importers load
+        t_attr.Set(p[0])
+        o_attr.Set(q[0])
     for t in range(len(p)):
         t_attr.Set(p[t], t)
         o_attr.Set(q[t], t)
@@ -320,6 +328,22 @@ def _write_humanoid(stage, names, parents, joints, quats) -> None:
         joint.CreateLocalRot0Attr(_gf_quatf(local_quat))
         joint.CreateLocalPos1Attr(Gf.Vec3f(0.0, 0.0, 0.0))
         joint.CreateLocalRot1Attr(Gf.Quatf(1.0, 0.0, 0.0, 0.0))
+
+
+def _write_simulated_humanoid(stage, sim, T: int, fps: float) -> None:
+    """The humanoid that was simulated (``usd_humanoid``), its links posed by re-simulating the
+    stored PD targets (``dataset.replay``) and resampled from the control rate to T frames at
+    ``fps``."""
+    from hahoi_batch.dataset import replay
+    from hahoi_batch.export import usd_humanoid
+
+    model = sim.mj_model()
+    bodies = usd_humanoid.humanoid_bodies(model)
+    pos, quat = usd_humanoid.body_poses(model, replay(sim), bodies)  # (Tc, B, 3), (Tc, B, 4)
+    t_src = np.arange(len(pos)) / float(sim.control_fps)
+    t_dst = np.arange(T) / fps
+    pos, quat = resample_linear(t_src, pos, t_dst), resample_quat(t_src, quat, t_dst)
+    usd_humanoid.write_humanoid(stage, HUMANOID, model, pos, quat, _animate)
 
 
 def _gf_quatf(xyzw) -> "Gf.Quatf":
@@ -516,11 +540,15 @@ def _check_stage(stage, expected_fps, expected_frames, joint_count) -> list[str]
         out.append(f"prim {HUMANOID}: missing")
     elif not humanoid.HasAPI(UsdPhysics.ArticulationRootAPI):
         out.append(f"prim {HUMANOID}: missing UsdPhysics.ArticulationRootAPI")
+    attr = humanoid.GetAttribute("hahoi:humanoid") if humanoid else None
+    simulated = bool(attr and attr.Get() == "simulated")
     links = stage.GetPrimAtPath(LINKS)
     link_prims = list(links.GetChildren()) if links else []
     if not links:
         out.append(f"prim {LINKS}: missing")
     else:
+        if simulated:
+            joint_count = len(link_prims)  # the simulated links, one joint each but the root
         if joint_count is not None and len(link_prims) != joint_count:
             out.append(f"prim {LINKS}: {len(link_prims)} links, expected {joint_count} (one per body joint)")
         for link in link_prims:
