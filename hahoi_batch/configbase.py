@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from typing import ClassVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -27,7 +28,10 @@ class StageConfig(Strict):
     enabled: bool = True
     resources: Resources = Resources()
 
+    scheduling_fields: ClassVar[frozenset[str]] = frozenset({"resources", "enabled"})
+    """Fields that say how the stage is run, not what it computes (left out of ``params_hash``)."""
+
     def params_hash(self) -> str:
         """Hash of the stage's parameters (not its resources: they don't change results)."""
-        params = self.model_dump(exclude={"resources", "enabled"}, mode="json")
+        params = self.model_dump(exclude=set(self.scheduling_fields), mode="json")
         return hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()

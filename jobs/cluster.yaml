@@ -11,8 +11,9 @@ shard_size: 64
 stages:
   ingest: {resources: {num_cpus: 1, memory_mb: 2048}}
   synth: {resources: {num_cpus: 1}}
-  # one GPU per physics task: 512 Newton worlds per sequence, the paper's PPO defaults
-  physics: {resources: {num_cpus: 4, num_gpus: 1, memory_mb: 16384}, controller: ppo, sim: {device: "cuda:0"}}
+  # one GPU per physics task, 8 sequences per task trained together: 8 x 512 = 4096 Newton worlds in
+  # one model (the paper's PPO defaults per sequence), so a GPU is not held by one sequence's worlds
+  physics: {resources: {num_cpus: 4, num_gpus: 1, memory_mb: 16384}, controller: ppo, batch_size: 8, sim: {device: "cuda:0"}}
   export: {resources: {num_cpus: 2, memory_mb: 4096}}
   # GPU stages join here as they land, e.g. human: {resources: {num_cpus: 2, num_gpus: 0.25}}
 retries: {max_attempts: 3, backoff_s: 2.0}

@@ -21,6 +21,10 @@ def test_demo_and_cluster_jobs_load():
     assert "retries:" in dump_job(job)
     cluster = load_job(REPO / "jobs" / "cluster.yaml")
     assert cluster.ray.address == "auto"
+    # the GPU physics trains sequences together, and batching does not change the cache key
+    assert cluster.stages.physics.controller == "ppo" and cluster.stages.physics.batch_size == 8
+    single = cluster.stages.physics.model_copy(update={"batch_size": 1})
+    assert single.params_hash() == cluster.stages.physics.params_hash()
 
 
 def test_defaults_are_documented():

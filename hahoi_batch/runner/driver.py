@@ -154,6 +154,9 @@ def convert(job: Job, job_file: str | None = None, stream=None) -> dict:
     # tau0 of a video (contacts, QC) costs real CPU; a synthetic sequence only gets checked
     kin_t = ray.remote(pipeline.step_kinematic).options(num_cpus=1, max_retries=SYSTEM_RETRIES)
     phys_t = ray.remote(pipeline.step_physics).options(**_options(job.stages.physics))
+    # physics.batch_size > 1: kinematic results wait for a batch, which one task projects
+    batch_size = job.stages.physics.batch_size if job.stages.physics.enabled else 1
+    batch_t = ray.remote(pipeline.step_physics_batch).options(**_options(job.stages.physics))
     shard_t = ray.remote(write_shard).options(**_options(job.stages.export))
     job_ref = ray.put(job)
     cpus = int(ray.cluster_resources().get("CPU", 1))
@@ -161,21 +164,44 @@ def convert(job: Job, job_file: str | None = None, stream=None) -> dict:
 
     remaining = collections.Counter(index for index, _ in todo)
     ok_records: dict[int, list[dict]] = collections.defaultdict(list)
-    in_flight: dict = {}
+    in_flight: dict = {}  # final ref -> shard index
+    kin_flight: dict = {}  # kinematic ref -> shard index (batched physics)
+    waiting: list[tuple[int, dict]] = []  # kinematic records waiting for a physics batch
+    batches: dict = {}  # physics batch ref -> shard indices
     shard_refs: dict = {}
     shard_stats = {"written": 0, "reused": 0, "skipped": skipped_shards, "seconds": 0.0}
     queue = collections.deque(todo)
     interrupted = False
+    chain = (synth_t, human_t, object_t, kin_t) + ((phys_t,) if batch_size == 1 else ())
+
+    def running() -> int:
+        return len(in_flight) + len(kin_flight) + len(waiting) + sum(len(v) for v in batches.values())
+
+    def finish(index: int, rec: dict) -> None:
+        store.put_result(rec["sequence_id"], rec)
+        tally.add(rec)
+        ok = rec["status"] == pipeline.OK
+        progress.update(done=int(ok), failed=int(not ok), frames=rec.get("frames", 0) if ok else 0)
+        if ok:
+            ok_records[index].append(rec)
+        remaining[index] -= 1
+        if remaining[index] == 0:  # written even when empty: it records the shard as done
+            shard_refs[shard_t.remote(job_ref, index, ok_records.pop(index, []))] = index
+
     try:
-        while queue or in_flight or shard_refs:
-            while queue and len(in_flight) < max_in_flight:
+        while queue or in_flight or kin_flight or waiting or batches or shard_refs:
+            while queue and running() < max_in_flight:
                 index, item = queue.popleft()
                 ref = ingest_t.remote(item, job_ref)
-                for step in (synth_t, human_t, object_t, kin_t, phys_t):
+                for step in chain:
                     ref = step.remote(ref, job_ref)
-                in_flight[ref] = index
-            progress.update(running=len(in_flight))
-            ready, _ = ray.wait(list(in_flight) + list(shard_refs), num_returns=1, timeout=1.0)
+                (in_flight if batch_size == 1 else kin_flight)[ref] = index
+            # full batches; the last, partial one when nothing else can join it
+            while len(waiting) >= batch_size or (waiting and not kin_flight and (not queue or running() >= max_in_flight)):
+                group, waiting[:] = waiting[:batch_size], waiting[batch_size:]
+                batches[batch_t.remote(job_ref, *(rec for _, rec in group))] = [index for index, _ in group]
+            progress.update(running=running())
+            ready, _ = ray.wait(list(in_flight) + list(kin_flight) + list(batches) + list(shard_refs), num_returns=1, timeout=1.0)
             for ref in ready:
                 if ref in shard_refs:
                     shard_refs.pop(ref)
@@ -183,18 +209,17 @@ def convert(job: Job, job_file: str | None = None, stream=None) -> dict:
                     shard_stats["reused" if info["reused"] else "written"] += 1
                     shard_stats["seconds"] += info.get("seconds", 0.0)
                     writer.finalize()  # dataset.json now lists the new shard
-                    continue
-                index = in_flight.pop(ref)
-                rec = ray.get(ref)
-                store.put_result(rec["sequence_id"], rec)
-                tally.add(rec)
-                ok = rec["status"] == pipeline.OK
-                progress.update(done=int(ok), failed=int(not ok), frames=rec.get("frames", 0) if ok else 0)
-                if ok:
-                    ok_records[index].append(rec)
-                remaining[index] -= 1
-                if remaining[index] == 0:  # written even when empty: it records the shard as done
-                    shard_refs[shard_t.remote(job_ref, index, ok_records.pop(index, []))] = index
+                elif ref in kin_flight:
+                    index, rec = kin_flight.pop(ref), ray.get(ref)
+                    if rec["status"] == pipeline.OK:
+                        waiting.append((index, rec))
+                    else:
+                        finish(index, rec)
+                elif ref in batches:
+                    for index, rec in zip(batches.pop(ref), ray.get(ref)):
+                        finish(index, rec)
+                else:
+                    finish(in_flight.pop(ref), ray.get(ref))
     except KeyboardInterrupt:
         interrupted = True
     finally:

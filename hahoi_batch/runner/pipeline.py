@@ -306,24 +306,66 @@ def step_kinematic(record: dict, job: Job) -> dict:
 
 def step_physics(record: dict, job: Job) -> dict:
     """Project the kinematic sequence through physics (adds the ``physics`` trajectory)."""
+    return step_physics_batch(job, record)[0]
+
+
+def step_physics_batch(job: Job, *records: dict) -> list[dict]:
+    """Project several kinematic sequences through physics in one task (``physics.batch_size``).
+
+    With the ``ppo`` controller the batch trains one policy over all its sequences' worlds in one
+    Newton model (different lengths and body shapes), so a GPU holds batch_size x ppo.num_envs
+    worlds at once; ``mpc`` runs them one after another. Sequences already in the cache are
+    reused; a transient failure retries the whole batch, and a batch that fails fails each of its
+    sequences with that error.
+    """
     cfg = job.stages.physics
-    if record["status"] != OK or not cfg.enabled:
-        return record
+    records = list(records)
+    if not cfg.enabled:
+        return records
     from hahoi_batch.stages.physics.stage import project
 
     store = Store(job.work_path)
-    source_stage, source_key = record["final"], record["key"]
-    key = stage_key("physics", source_key, cfg.params_hash(), job.body_model.model_dump_json())
+    keys = {}
+    pending = []
+    for r in records:
+        if r["status"] != OK:
+            continue
+        keys[id(r)] = stage_key("physics", r["key"], cfg.params_hash(), job.body_model.model_dump_json())
+        if store.has("physics", keys[id(r)]):
+            if _run(r, "physics", job, keys[id(r)], Sequence, lambda r=r: _project_batch([r], keys, job, project)[0]) is not None:
+                r["final"] = "physics"
+        else:
+            pending.append(r)
+    if not pending:
+        return records
+    lead, rest = pending[0], pending[1:]
+    outs: list[Sequence] = []
 
     def compute():
-        seq = store.get(source_stage, source_key, Sequence)
-        body = body_model(job.body_model)
-        ckpt = job.work_path / "physics-checkpoints" / key  # an interrupted training resumes here
-        return project([seq], body, cfg, device=cfg.sim.device, checkpoint_dir=ckpt)[0]
+        outs[:] = _project_batch(pending, keys, job, project)
+        for r, out in zip(rest, outs[1:]):  # the lead's output is stored by _run
+            store.put("physics", keys[id(r)], out)
+        return outs[0]
 
-    if _run(record, "physics", job, key, Sequence, compute) is not None:
-        record["final"] = "physics"
-    return record
+    ok = _run(lead, "physics", job, keys[id(lead)], Sequence, compute) is not None
+    share = lead["stages"]["physics"]
+    for r in pending:
+        r["stages"]["physics"] = {**share, "seconds": share["seconds"] / len(pending), "batch": len(pending)}
+        if ok:
+            r["key"], r["final"] = keys[id(r)], "physics"
+        elif r is not lead:
+            r["status"], r["error"] = lead["status"], dict(lead["error"])
+    return records
+
+
+def _project_batch(records: list[dict], keys: dict, job: Job, project) -> list[Sequence]:
+    cfg = job.stages.physics
+    store = Store(job.work_path)
+    seqs = [store.get(r["final"], r["key"], Sequence) for r in records]
+    body = body_model(job.body_model)
+    # an interrupted training resumes here (one directory per batch)
+    ckpt = job.work_path / "physics-checkpoints" / stage_key("physics-batch", *(keys[id(r)] for r in records))
+    return project(seqs, body, cfg, device=cfg.sim.device, checkpoint_dir=ckpt)
 
 
 def config_hash(job: Job) -> str:

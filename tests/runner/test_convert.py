@@ -212,4 +212,42 @@ def test_cluster_survives_a_worker_node_dying(tmp_path):
                 os.killpg(w.pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
-        subprocess.run([ray_bin, "stop", "--force"], env=env, capture_output=True, timeout=120)
+        _kill_processes_naming(tmpdir)
+
+
+def _kill_processes_naming(marker: str) -> None:
+    """SIGKILL the processes whose command line contains ``marker`` (this test's Ray temp dir):
+    its own cluster only, where ``ray stop`` would stop every Ray instance on the host."""
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="ignore")
+        except OSError:
+            continue
+        if marker in cmd:
+            try:
+                os.kill(int(entry.name), signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+
+
+def test_physics_runs_in_batches_of_sequences(tmp_path):
+    """physics.batch_size 2 over 3 sequences: one task projects two of them, one the third, and
+    every sequence gets its physics trajectory."""
+    from hahoi_batch.runner.store import Store
+
+    corpus = make_corpus(tmp_path, n=3, frames=8)
+    physics = {"controller": "mpc", "batch_size": 2, "resources": {"num_cpus": 1},
+               "mpc": {"samples": 4, "horizon": 3, "threads": 1},
+               "termination": {"max_body_error": 5.0, "max_object_error": 5.0, "min_root_height": 0.0}}
+    job_path, job = make_job(tmp_path, corpus, shard_size=3, stages={"physics": physics})
+    r = _cli("convert", str(job_path))
+    assert r.returncode == 0, r.stdout + r.stderr
+    report = json.loads((Path(job.output) / "job_report.json").read_text())
+    assert report["counts"]["ok"] == 3 and report["stages"]["physics"]["executed"] == 3
+    store = Store(job.work_path)
+    batches = sorted(store.get_result(f"s{i:03d}")["stages"]["physics"]["batch"] for i in range(3))
+    assert batches == [1, 2, 2]
+    ds = open_dataset(job.output)
+    assert all(ds.info(s)["sim_ready"] and "physics" in ds.info(s)["kinds"] for s in ds.sequence_ids)
