@@ -47,6 +47,10 @@ def _cmd_convert(args) -> int:
     except KeyboardInterrupt:
         print("interrupted: finished stages are kept; run the same command again to resume", file=sys.stderr)
         return 130
+    finally:  # the embedded Ray instance would outlive the job (and miss heartbeats while we validate)
+        ray = sys.modules.get("ray")
+        if ray is not None and ray.is_initialized():
+            ray.shutdown()
     print(driver.summary(report))
     if not args.no_validate:
         from hahoi_batch.validate import validate
@@ -64,6 +68,10 @@ def _cmd_convert(args) -> int:
 
         print(f"evaluation against {job.evaluate_against}:")
         main_evaluate(job.output, job.evaluate_against)
+        if job.stages.physics.enabled:
+            from hahoi_batch.evaluate import compare_physics, format_physics
+
+            print(format_physics(compare_physics(job.output, job.evaluate_against)))
     return 0 if report["counts"]["ok"] > 0 or report["counts"]["total"] == 0 else 1
 
 
@@ -143,6 +151,12 @@ def _cmd_evaluate(args) -> int:
     body = None
     if args.body_model_dir:  # SMPL-X / SMPL-H datasets: the model files are the user's
         body = _body(open_dataset(args.gt).body_model["name"], args.body_model_dir, args.body_gender)
+    if args.physics:
+        from hahoi_batch.evaluate import compare_physics, format_physics
+
+        cmp = compare_physics(args.pred, args.gt, body=body, protocol=args.protocol, window=args.window)
+        print(json.dumps(cmp, indent=1) if args.json else format_physics(cmp))
+        return 0 if cmp["within_tolerance"] else 1
     return main_evaluate(args.pred, args.gt, protocol=args.protocol, window=args.window, as_json=args.json,
                          kind=args.kind, body=body)
 
@@ -394,6 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--protocol", choices=["first-frame", "window"], default="first-frame")
     ev.add_argument("--window", type=int, default=300, help="frames per alignment window (protocol window)")
     ev.add_argument("--kind", choices=["kinematic", "physics"], default="kinematic", help="predicted trajectory kind")
+    ev.add_argument("--physics", action="store_true", help="tau_phys beside tau0 on the simulation-ready sequences (CD-h / CD-o; exit 1 unless within tau0 + 2 cm)")
     ev.add_argument("--json", action="store_true")
     _add_body_args(ev, choose=False)
     ev.set_defaults(func=_cmd_evaluate)

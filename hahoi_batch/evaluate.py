@@ -486,3 +486,47 @@ def main_evaluate(
     else:
         print(format_table(result))
     return 0 if result.sequences and not result.missing and not result.errors else 1
+
+
+PHYSICS_TOLERANCE_CM = 2.0
+"""tau_phys may be this much worse than tau0 in CD-h and CD-o [cm] on a simulation-ready sequence."""
+
+
+def compare_physics(pred, gt, body=None, **options) -> dict:
+    """What physics did to the reconstruction: the simulation-ready share of the scored sequences
+    and, on the simulation-ready ones, CD-h / CD-o of tau_phys beside tau0's (both against the
+    ground truth's kinematic trajectory, same protocol).
+
+    Returns {"sim_ready": k, "scored": n, "sequences": [{sequence_id, cd_h_tau0, cd_h_phys,
+    cd_o_tau0, cd_o_phys}], "within_tolerance": bool (every delta <= PHYSICS_TOLERANCE_CM),
+    "mean": {...}}; options go to ``evaluate_datasets``.
+    """
+    from hahoi_batch.dataset import Dataset, open_dataset
+
+    pred_ds = pred if isinstance(pred, Dataset) else open_dataset(pred)
+    gt_ds = gt if isinstance(gt, Dataset) else open_dataset(gt)
+    kin = evaluate_datasets(pred_ds, gt_ds, kind="kinematic", body=body, **options)
+    ready = [s.sequence_id for s in kin.sequences if pred_ds.info(s.sequence_id).get("sim_ready")]
+    phys = evaluate_datasets(pred_ds.filter(sim_ready=True), gt_ds, kind="physics", body=body, **options) if ready else None
+    by_id = {s.sequence_id: s for s in (phys.sequences if phys else [])}
+    rows = []
+    for s in kin.sequences:
+        p = by_id.get(s.sequence_id)
+        if p is None:
+            continue
+        rows.append({"sequence_id": s.sequence_id, "cd_h_tau0": s.cd_h, "cd_h_phys": p.cd_h, "cd_o_tau0": s.cd_o, "cd_o_phys": p.cd_o})
+    ok = all(r["cd_h_phys"] <= r["cd_h_tau0"] + PHYSICS_TOLERANCE_CM and r["cd_o_phys"] <= r["cd_o_tau0"] + PHYSICS_TOLERANCE_CM for r in rows)
+    mean = {k: float(np.mean([r[k] for r in rows])) for k in ("cd_h_tau0", "cd_h_phys", "cd_o_tau0", "cd_o_phys")} if rows else {}
+    return {"sim_ready": len(rows), "scored": len(kin.sequences), "sequences": rows, "within_tolerance": bool(rows) and ok, "mean": mean}
+
+
+def format_physics(cmp: dict) -> str:
+    """The ``compare_physics`` result as a short table."""
+    lines = [f"physics: simulation-ready {cmp['sim_ready']}/{cmp['scored']} scored sequences"]
+    if cmp["sequences"]:
+        lines.append(f"  {'sequence':<28} {'CD-h tau0':>9} {'tau_phys':>9} {'CD-o tau0':>9} {'tau_phys':>9}  [cm]")
+        for r in cmp["sequences"]:
+            lines.append(f"  {r['sequence_id']:<28} {r['cd_h_tau0']:9.2f} {r['cd_h_phys']:9.2f} {r['cd_o_tau0']:9.2f} {r['cd_o_phys']:9.2f}")
+        verdict = "within" if cmp["within_tolerance"] else "NOT within"
+        lines.append(f"  tau_phys is {verdict} tau0 + {PHYSICS_TOLERANCE_CM:g} cm (CD-h and CD-o) on every simulation-ready sequence")
+    return "\n".join(lines)

@@ -19,10 +19,14 @@ def _stats(values: list) -> str:
 
 def _reason_kind(text: str) -> str:
     """A failure message without its per-sequence numbers, to group alike failures."""
+    import re
+
     head = text.split(":", 1)
     if len(head) == 2 and head[0].startswith("the rollout failed at control frame"):
-        return "the rollout failed: " + head[1].strip().split(" ", 2)[0] + " " + head[1].strip().split(" ", 2)[1]
-    return text
+        # "mean body error 0.52 m > 0.5 m" -> "mean body error"
+        return "the rollout failed: " + re.split(r"\s[-\d.]+", head[1].strip(), maxsplit=1)[0]
+    # "the reference starts with the humanoid 9.2 cm inside the object (...)": figures -> N
+    return re.sub(r"\s*\([^)]*\)", "", re.sub(r"(?<=\s)[-\d.]+ (cm|m)\b", r"N \1", text)).strip()
 
 
 def inspect_dataset(path) -> str:

@@ -8,8 +8,9 @@
 # Every stage that exists runs: human anchor, object follow (template from the sidecar), tau0,
 # physics (the CPU controller, mpc). The camera is static; `bench.py human` / `bench.py object` cover the
 # hand-held camera. Orbiting cameras (camera translation) are not supported by the human stage yet.
-# Scoring is against the rendered ground truth: tau_phys by default, tau0 with
-#   hahoi-batch evaluate out/benchmark --gt out/benchmark-corpus/ground_truth --kind kinematic
+# Scoring is against the rendered ground truth: tau0 first, then tau_phys beside tau0 on the
+# simulation-ready sequences; by hand:
+#   hahoi-batch evaluate out/benchmark --gt out/benchmark-corpus/ground_truth [--kind physics | --physics]
 name: benchmark
 corpus:
   inputs: [../out/benchmark-corpus]

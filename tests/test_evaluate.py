@@ -154,3 +154,37 @@ def test_main_evaluate_prints_json(dataset_root, capsys, monkeypatch):
     assert js["protocol"] == "window" and js["window"] == 10
     assert all(s["scored_frames"] == 2 for s in js["sequences"])
     assert math.isclose(js["mean"]["cd_h"], 0.0, abs_tol=1e-9)
+
+
+def test_compare_physics_scores_tau_phys_beside_tau0(anny, tmp_path):
+    """Two sequences, one simulation-ready with a tau_phys whose object sits 3 cm off: only that
+    one is compared, tau0 scores 0 and tau_phys' CD-o is a few cm, beyond the 2 cm tolerance."""
+    from hahoi_batch.export.shard import DatasetWriter
+    from hahoi_batch.structures import Simulation
+    from hahoi_batch.synth.motion import SynthSpec, generate
+
+    gt = []
+    for seed in (1, 2):
+        seq = generate(SynthSpec.from_dict({"seed": seed, "motion": "lift", "object": "box", "frames": 8}), anny)
+        seq.source_uri, seq.source_sha256, seq.config_hash, seq.code_version = f"synth://{seed}", "0" * 64, "t", "t"
+        gt.append(seq)
+    pred = copy.deepcopy(gt)
+    phys = copy.deepcopy(pred[0].trajectories["kinematic"])
+    phys.kind = "physics"
+    phys.object.pos = (phys.object.pos + np.float32([0.03, 0.0, 0.0])).astype(np.float32)
+    pred[0].trajectories["physics"] = phys
+    pred[0].simulation = Simulation(status="success", reason=None, controller="mpc", engine="mujoco")
+    for name, seqs in (("gt", gt), ("pred", pred)):
+        writer = DatasetWriter.create(tmp_path / name, anny, shard_size=4)
+        with writer.shard(0) as shard:
+            for seq in seqs:
+                shard.add(seq)
+        writer.finalize()
+    cmp = ev.compare_physics(tmp_path / "pred", tmp_path / "gt", samples=2000)
+    assert cmp["scored"] == 2 and cmp["sim_ready"] == 1
+    (row,) = cmp["sequences"]
+    assert row["sequence_id"] == pred[0].sequence_id
+    assert row["cd_h_tau0"] == pytest.approx(0.0, abs=1e-6) and row["cd_o_tau0"] == pytest.approx(0.0, abs=1e-6)
+    assert row["cd_h_phys"] == pytest.approx(0.0, abs=1e-6) and 2.0 < row["cd_o_phys"] < 6.0
+    assert cmp["within_tolerance"] is False
+    assert "simulation-ready 1/2" in ev.format_physics(cmp) and "NOT within" in ev.format_physics(cmp)
