@@ -29,11 +29,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from hahoi_batch.fitting.config import FitConfig
 from hahoi_batch.fitting.skeleton import BODY_POINTS, POINT, Skeleton, _axis_angle_to_matrix
 from hahoi_batch.geometry import rotations as rot
 from hahoi_batch.geometry.metrics import similarity_transform
 from hahoi_batch.perception.mediapipe import SequenceKeypoints
-from hahoi_batch.stages.human_config import FitConfig
 
 
 @dataclass

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hahoi_batch.fitting.config import WorldConfig
 from hahoi_batch.fitting.skeleton import POINT
-from hahoi_batch.stages.human_config import WorldConfig
 
 FOOT_POINTS = (POINT["left_heel"], POINT["left_foot_index"], POINT["right_heel"], POINT["right_foot_index"])
 """Indices into the modelled body points of the sole points: left heel, left toe, right heel, right toe."""

@@ -16,7 +16,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from hahoi_batch.stages.human_config import CameraMotionConfig
+from hahoi_batch.perception.config import CameraMotionConfig
 
 
 def _kabsch(a: np.ndarray, b: np.ndarray) -> np.ndarray:

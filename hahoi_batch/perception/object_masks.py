@@ -54,49 +54,11 @@ from collections import deque
 from dataclasses import dataclass
 import cv2
 import numpy as np
-from pydantic import Field
 
-from hahoi_batch.configbase import Strict
+from hahoi_batch.perception.config import ObjectMaskConfig
 
 GMM_SIZE = 65
 """Length of an OpenCV GrabCut colour model (5 components x (1 weight + 3 mean + 9 covariance))."""
-
-
-class ObjectMaskConfig(Strict):
-    """Object mask segmenter options (lengths relative to the object's size are shares of the
-    longest side of its bounding box)."""
-
-    max_side: int = Field(96, ge=24, description="GrabCut crops are downscaled to at most this longest side [px]; cost grows about quadratically.")
-    init_max_side: int = Field(192, ge=24, description="Longest side of the crop of the initialising GrabCut [px].")
-    iterations: int = Field(1, ge=1, description="GrabCut iterations per tracked frame.")
-    init_iterations: int = Field(1, ge=1, description="GrabCut iterations when initialising from a prompt (more let a textured object's colours drift into the background model).")
-    box_core: float = Field(0.1, ge=0, lt=0.5, description="A prompt box shrunk by this share of its size on each side is certain object; 0 = none.")
-    fg_model: str = Field("frozen", pattern="^(adapt|frozen)$", description="Object colour model: re-learnt each frame (adapt) or kept from the start (frozen).")
-    band: float = Field(0.2, gt=0, description="The object may move or grow this far beyond its predicted mask in one frame [share of its size].")
-    min_band: float = Field(4.0, ge=1, description="Smallest such band [px].")
-    core: float = Field(0.2, ge=0, description="Predicted mask eroded by this much is certain object [share of its size]; 0 = none.")
-    min_area: int = Field(12, ge=1, description="Masks smaller than this are empty [px].")
-    same_threshold: float = Field(45.0, ge=0, description="Predicted object pixels whose colour changed less than this since the last frame (motion compensated) are certain object [0-255 RGB units]; 0 = off.")
-    bg_lock: int = Field(0, ge=-1, description="Background pixels this far [px] from the object and the occluder that look as they did keep their label; -1 = off. "
-        "0: right up to the object's outline, so an unchanged shadow or floor beside it is never absorbed (with 2 px a mask crept 2 px a frame into a "
-        "box's floor shadow, and each absorbed pixel was then locked as object).")
-    remember_hidden: bool = Field(True, description="Keep the occluded part of the object (amodal mask) while it is hidden.")
-    lost_ratio: float = Field(0.2, gt=0, lt=1, description="Lost when the visible area drops below this share of the predicted visible area.")
-    point_window: float = Field(0.3, gt=0, le=1, description="A point prompt first searches a square of this share of the image's shorter side.")
-    seed: int = Field(0, description="Seed of OpenCV's RNG before each GrabCut (its k-means), for reproducible masks.")
-    # initialisation without a prompt
-    detect_side: int = Field(240, ge=32, description="Detection runs at most this longest side [px].")
-    history_frames: int = Field(30, ge=2, description="Frames back the detector may look for a frame in which the hands were elsewhere.")
-    min_hand_motion: float = Field(0.02, gt=0, description="A hand must have moved this far since that frame [share of the image diagonal].")
-    hand_reach: float = Field(0.06, gt=0, description="A candidate must come this close to a hand [share of the image diagonal].")
-    confirm_frames: int = Field(5, ge=2, description="A detection is accepted after this many consecutive frames with a candidate of steady area.")
-    motion_threshold: float = Field(8.0, gt=0, description="A carried pixel differs from the camera-motion-compensated earlier frame by more than this (5x5 mean) [0-255 RGB units].")
-    max_detect_area: float = Field(0.25, gt=0, le=1, description="Largest detected object [share of the image area].")
-    refine_window: float = Field(1.0, gt=0, description="A detection is refined by GrabCut in a window this much larger on each side [share of its size].")
-    refine_grow: float = Field(0.15, ge=0, description="The detection grown by this much is probable object [share of its size].")
-    refine_iterations: int = Field(4, ge=1, description="GrabCut iterations refining a detection.")
-    occluder_margin: float = Field(0.0075, ge=0, description="Detection ignores pixels this close to the occluder (its edge colours bleed; a fitted silhouette is off by a few pixels) [share of the image diagonal].")
-    min_detect_area: float = Field(0.001, gt=0, description="Smallest detected object [share of the image area].")
 
 
 @dataclass

@@ -27,28 +27,9 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from pydantic import Field
 
-from hahoi_batch.configbase import Strict
+from hahoi_batch.perception.config import ScaleConfig
 from hahoi_batch.structures import ObjectMesh
-
-
-class ScaleConfig(Strict):
-    """Scale search (paper numbers)."""
-
-    lo: float = Field(0.5, gt=0, description="Smallest scale tried (paper: 0.5).")
-    hi: float = Field(1.5, gt=0, description="Largest scale tried (paper: 1.5).")
-    steps: int = Field(13, ge=2, description="Scales tried, evenly spaced (paper: 13).")
-    reference_frames: int = Field(8, ge=1, description="Clean reference frames scored (paper: 8).")
-    depth_sigma: float = Field(0.05, gt=0, description="Depth tolerance sigma of the score [m] (paper: 0.05).")
-    reregister_above: float = Field(0.25, ge=0, description="Re-register the poses and search again once when |s* - 1| exceeds this (paper: 0.25).")
-    min_area: int = Field(200, ge=1, description="Reference frames need at least this many mask pixels.")
-    refine: bool = Field(True, description="Interpolate s* between grid steps: the vertex of the parabola through the best score and its two "
-        "neighbours (our addition; False keeps the paper's grid value). One grid step is 8% of s at s = 1.")
-    rounds: int = Field(2, ge=1, description="Estimate-and-re-track rounds of the object stage: the poses tracked at the old scale pull s* towards it, "
-        "so each round's s* moves part of the way and the next starts from poses re-tracked at it.")
-    pose_rounds: int = Field(6, ge=1, description="Tracker rounds that refine each reference pose at each scale before it is scored.")
-    max_occlusion: float = Field(0.2, ge=0, le=1, description="Reference frames may have at most this share of the mask's outline region covered by occluders.")
 
 
 @dataclass

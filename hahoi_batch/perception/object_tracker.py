@@ -52,10 +52,9 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from pydantic import Field
 
-from hahoi_batch.configbase import Strict
 from hahoi_batch.geometry import rotations as rot
+from hahoi_batch.perception.config import TrackerConfig
 from hahoi_batch.structures import TRACKER_MODES, ObjectMesh
 
 SUPPORT_HAND_POINTS = (0, 4, 5, 8, 9, 12, 16, 17, 20)
@@ -63,38 +62,6 @@ SUPPORT_HAND_POINTS = (0, 4, 5, 8, 9, 12, 16, 17, 20)
 cover the palm and fingers, few enough to be cheap."""
 
 HEALTHY, DEGRADED, REREGISTER, INTERPOLATED = (TRACKER_MODES.index(m) for m in ("healthy", "degraded", "reregister", "interpolated"))
-
-
-class TrackerConfig(Strict):
-    """Tracker settings; thresholds and cooldown are the paper's numbers."""
-
-    a_depth: float = Field(0.5, ge=0, description="Weight of the depth cue in the health score.")
-    a_mask: float = Field(0.5, ge=0, description="Weight of the mask cue in the health score.")
-    healthy_above: float = Field(0.20, description="h above this: healthy (paper: 0.20).")
-    reregister_at: float = Field(0.15, description="h at or below this: re-registration (paper: 0.15).")
-    cooldown_frames: int = Field(10, ge=0, description="Frames after a re-registration before the next one (paper: 10).")
-    interpolate: bool = Field(True, description="Interpolate frozen low-confidence stretches from healthy neighbours.")
-    depth_sigma: float = Field(0.05, gt=0, description="Depth tolerance of h_depth [m].")
-    hypotheses: int = Field(64, ge=4, description="Pose hypotheses rendered per refinement round.")
-    rounds: int = Field(4, ge=1, description="Refinement rounds of a healthy frame.")
-    elites: int = Field(4, ge=1, description="Best poses kept between rounds; each round samples around them.")
-    motion_penalty: float = Field(0.001, ge=0, description="Score lost per degree and per cm away from the predicted pose (temporal prior).")
-    degraded_rounds: int = Field(4, ge=0, description="Extra rounds of a degraded frame.")
-    sigma_trans: float = Field(0.03, gt=0, description="Initial translation spread [m] (doubled along the viewing ray).")
-    sigma_rot_deg: float = Field(8.0, gt=0, description="Initial rotation spread [deg].")
-    shrink: float = Field(0.55, gt=0, le=1, description="Spread factor per round.")
-    render_size: int = Field(96, ge=16, description="Largest side [px] of the square crop hypotheses are rendered and compared in.")
-    render_min: int = Field(64, ge=16, description="Smallest crop side [px]: the crop is rendered at the image's own resolution between the two (rounded up to 8 px), so a large object keeps the pixels that fix its depth and a small one is not upsampled.")
-    register_yaws: int = Field(24, ge=1, description="Yaw steps per up-axis in the global search.")
-    register_keep: int = Field(8, ge=1, description="Best global hypotheses refined further.")
-    min_mask_px: int = Field(30, ge=1, description="A mask smaller than this is no observation (object hidden).")
-    floor_penalty: float = Field(0.05, ge=0, description="Score lost per cm below the floor z = 0.")
-    support_penalty: float = Field(0.02, ge=0, description="Score lost per cm of gap to the nearest support (floor or hands); 0 disables the prior.")
-    support_tolerance: float = Field(0.03, ge=0, description="Gap to a support [m] that costs nothing.")
-    grasp_penalty: float = Field(0.02, ge=0, description="Score lost per cm that a grasping hand slides over the object between frames; 0 disables the grasp prior.")
-    grasp_tolerance: float = Field(0.02, ge=0, description="Slide of a grasping hand's centroid over the object [m] (in the object's frame) that costs nothing.")
-    grasp_engage: float = Field(0.03, ge=0, description="A hand grasps when one of its points is this close to the object's surface [m] at the accepted pose.")
-    seed: int = Field(0, description="Random seed of the hypothesis sampling (tracking is deterministic).")
 
 
 @dataclass

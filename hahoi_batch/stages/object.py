@@ -467,7 +467,8 @@ def _segment_backwards(frames: dict, masks: np.ndarray, start: int, occluder: "B
 def _clean_frames(masks, occluder: BodyOccluder, n: int) -> np.ndarray:
     """Up to n frames for the primitive fit: the scale estimator's quality gates
     (``select_reference_frames``) with the body as the occluder."""
-    from hahoi_batch.perception.object_scale import ScaleConfig, select_reference_frames
+    from hahoi_batch.perception.config import ScaleConfig
+    from hahoi_batch.perception.object_scale import select_reference_frames
 
     ref = select_reference_frames(masks, occluder.silhouettes(), ScaleConfig(reference_frames=n))
     if len(ref) == 0:  # nothing passes the gates: the largest masks

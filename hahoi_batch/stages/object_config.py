@@ -8,9 +8,7 @@ from typing import Literal
 from pydantic import Field
 
 from hahoi_batch.configbase import StageConfig, Strict
-from hahoi_batch.perception.object_masks import ObjectMaskConfig
-from hahoi_batch.perception.object_scale import ScaleConfig
-from hahoi_batch.perception.object_tracker import TrackerConfig
+from hahoi_batch.perception.config import ObjectMaskConfig, ScaleConfig, TrackerConfig
 
 
 class PrimitiveConfig(Strict):

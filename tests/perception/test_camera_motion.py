@@ -9,7 +9,7 @@ import pytest
 
 from hahoi_batch.geometry import rotations as rot
 from hahoi_batch.perception.camera_motion import CameraMotion, rotation_angles_deg
-from hahoi_batch.stages.human_config import CameraMotionConfig
+from hahoi_batch.perception.config import CameraMotionConfig
 
 W, H = 640, 480
 K = np.array([520.0, 520.0, W / 2, H / 2])
