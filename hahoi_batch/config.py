@@ -1,8 +1,11 @@
-"""Typed job and stage configuration (pydantic), loaded from YAML with a safe loader.
+"""Typed job configuration (pydantic), loaded from YAML with a safe loader.
 
-Every default is a documented field here; ``hahoi-batch convert --print-config JOB`` prints the
-fully resolved job. Unknown keys are rejected with their path (``stages.synth.fram: extra key``).
-Relative paths in a job file are resolved against the job file's directory.
+The job composes the corpus config (``Corpus``) and every stage's config, each kept beside
+its stage in a light module (``stages/*_config.py``, ``stages/physics/config.py``,
+``export/config.py``), so loading a job imports no algorithm library. Every default is a
+documented field; ``hahoi-batch convert --print-config JOB`` prints the fully resolved job.
+Unknown keys are rejected with their path (``stages.synth.fram: extra key``). Relative paths in a
+job file are resolved against the job file's directory.
 """
 
 from __future__ import annotations
@@ -14,33 +17,18 @@ import yaml
 from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
 
 from hahoi_batch.configbase import Resources, StageConfig, Strict  # noqa: F401 (re-exported)
+from hahoi_batch.export.config import ExportConfig
 from hahoi_batch.stages.human_config import HumanConfig
+from hahoi_batch.stages.ingest_config import IngestConfig
 from hahoi_batch.stages.object_config import ObjectConfig
 from hahoi_batch.stages.physics.config import PhysicsConfig
+from hahoi_batch.stages.synth_config import SynthConfig
 
 SEQUENCE_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
 
 
 class JobFileError(ValueError):
     """A job file that cannot be used; the message names the file and the offending key."""
-
-
-class IngestConfig(StageConfig):
-    """Reads the input: content hash, sidecar, and for videos a full decode check."""
-
-    max_frames: int = Field(100_000, ge=1, description="Refuse longer inputs (frames) instead of running out of memory later.")
-    max_pixels: int = Field(7680 * 4320, ge=1, description="Refuse frames larger than this (width x height) as corrupt or unreasonable.")
-
-
-class SynthConfig(StageConfig):
-    """Synthetic source: turns ``*.synth.json`` specs into exact ground-truth sequences."""
-
-
-class ExportConfig(StageConfig):
-    """Shard assembly through the dataset contract."""
-
-    resources: Resources = Resources(num_cpus=1.0)
-
 
 
 class Stages(Strict):

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from hahoi_batch import schema
-from hahoi_batch.config import IngestConfig
+from hahoi_batch.stages.ingest_config import IngestConfig
 from hahoi_batch.structures import ObjectMesh
 from hahoi_batch.video import InputError, probe
 

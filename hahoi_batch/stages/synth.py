@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from hahoi_batch.bodies.base import BodyModel
-from hahoi_batch.config import SynthConfig
 from hahoi_batch.stages.ingest import Ingested
+from hahoi_batch.stages.synth_config import SynthConfig
 from hahoi_batch.structures import Sequence
 
 
