@@ -1,6 +1,6 @@
 """Typed job configuration (pydantic), loaded from YAML with a safe loader.
 
-The job composes the corpus config (``Corpus``) and every stage's config, each kept beside
+The job composes the corpus config (``corpus.Corpus``) and every stage's config, each kept beside
 its stage in a light module (``stages/*_config.py``, ``stages/physics/config.py``,
 ``export/config.py``), so loading a job imports no algorithm library. Every default is a
 documented field; ``hahoi-batch convert --print-config JOB`` prints the fully resolved job.
@@ -17,6 +17,7 @@ import yaml
 from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
 
 from hahoi_batch.configbase import Resources, StageConfig, Strict  # noqa: F401 (re-exported)
+from hahoi_batch.corpus import Corpus, output_inside_corpus
 from hahoi_batch.export.config import ExportConfig
 from hahoi_batch.stages.human_config import HumanConfig
 from hahoi_batch.stages.ingest_config import IngestConfig
@@ -41,35 +42,6 @@ class Stages(Strict):
     object: ObjectConfig = ObjectConfig()
     physics: PhysicsConfig = PhysicsConfig()
     export: ExportConfig = ExportConfig()
-
-
-class DemoCorpus(Strict):
-    """Synthetic inputs to generate into the first corpus directory when absent (demo and
-    benchmark jobs): ``*.synth.json`` specs, or with ``render`` rendered videos with sidecars plus
-    their ground-truth dataset in ``<corpus>/ground_truth``."""
-
-    sequences: int = Field(6, ge=1, le=100_000)
-    frames: int = Field(60, ge=2)
-    fps: float = Field(30.0, gt=0)
-    seed: int = Field(0, ge=0)
-    render: bool = Field(False, description="Render videos (hahoi-batch synth) instead of writing specs.")
-    videos: int = Field(0, ge=0, le=10_000, description="Also render this many videos (with sidecars and their ground truth) into <corpus>/videos, next to the specs.")
-    size: str = Field("640x480", pattern=r"^[0-9]+x[0-9]+$", description="Rendered video size WIDTHxHEIGHT.")
-    camera: Literal["static", "orbit", "handheld"] = Field("static", description="Rendered camera motion.")
-
-
-class Corpus(Strict):
-    """Where the inputs are.
-
-    ``inputs`` entries are directories (searched recursively with ``include``), glob patterns,
-    manifest files (``*.txt`` one URI per line, or ``*.jsonl`` with a ``uri`` key; relative entries
-    are resolved against the manifest's directory and must stay inside it), or fsspec URIs
-    (``file://``, ``s3://``... when the filesystem package and credentials are installed).
-    """
-
-    inputs: list[str] = Field(min_length=1)
-    include: list[str] = Field(default_factory=lambda: ["*.mp4", "*.mov", "*.mkv", "*.avi", "*.webm", "*.m4v", "*.synth.json"])
-    generate: DemoCorpus | None = None
 
 
 class Retries(Strict):
@@ -143,8 +115,6 @@ class Job(Strict):
 
     @model_validator(mode="after")
     def _output_outside_corpus(self):
-        from hahoi_batch.corpus import output_inside_corpus
-
         entry = output_inside_corpus(self.output, self.corpus)
         if entry is not None:
             raise ValueError(f"output {self.output!r} lies inside corpus input {entry!r}; converted files would be read back as inputs")

@@ -1,4 +1,5 @@
-"""Enumerate a job's corpus: directories, globs, manifest files and fsspec URIs -> items.
+"""A job's corpus: its config (``Corpus``) and its enumeration: directories, globs, manifest files
+and fsspec URIs -> items.
 
 Every item gets a stable ``sequence_id`` (the sidecar's ``sequence_id``, else the input's path
 relative to its corpus root with separators turned into ``--``), and the list is sorted by id, so
@@ -16,12 +17,44 @@ import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
-from hahoi_batch.config import Corpus
+from pydantic import Field
+
+from hahoi_batch.configbase import Strict
 
 SAFE_ID = re.compile(r"[^A-Za-z0-9._-]+")
 SYNTH_SUFFIX = ".synth.json"
 GLOB_CHARS = "*?["
+
+
+class DemoCorpus(Strict):
+    """Synthetic inputs to generate into the first corpus directory when absent (demo and
+    benchmark jobs): ``*.synth.json`` specs, or with ``render`` rendered videos with sidecars plus
+    their ground-truth dataset in ``<corpus>/ground_truth``."""
+
+    sequences: int = Field(6, ge=1, le=100_000)
+    frames: int = Field(60, ge=2)
+    fps: float = Field(30.0, gt=0)
+    seed: int = Field(0, ge=0)
+    render: bool = Field(False, description="Render videos (hahoi-batch synth) instead of writing specs.")
+    videos: int = Field(0, ge=0, le=10_000, description="Also render this many videos (with sidecars and their ground truth) into <corpus>/videos, next to the specs.")
+    size: str = Field("640x480", pattern=r"^[0-9]+x[0-9]+$", description="Rendered video size WIDTHxHEIGHT.")
+    camera: Literal["static", "orbit", "handheld"] = Field("static", description="Rendered camera motion.")
+
+
+class Corpus(Strict):
+    """Where the inputs are.
+
+    ``inputs`` entries are directories (searched recursively with ``include``), glob patterns,
+    manifest files (``*.txt`` one URI per line, or ``*.jsonl`` with a ``uri`` key; relative entries
+    are resolved against the manifest's directory and must stay inside it), or fsspec URIs
+    (``file://``, ``s3://``... when the filesystem package and credentials are installed).
+    """
+
+    inputs: list[str] = Field(min_length=1)
+    include: list[str] = Field(default_factory=lambda: ["*.mp4", "*.mov", "*.mkv", "*.avi", "*.webm", "*.m4v", "*.synth.json"])
+    generate: DemoCorpus | None = None
 
 
 class CorpusError(ValueError):

@@ -2,8 +2,7 @@ import json
 
 import pytest
 
-from hahoi_batch.config import Corpus
-from hahoi_batch.corpus import CorpusError, enumerate_corpus, make_id
+from hahoi_batch.corpus import Corpus, CorpusError, enumerate_corpus, make_id
 
 
 def _touch(p, text="x"):
