@@ -16,9 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-TRAJECTORY_KINDS = ("kinematic", "physics")
-"""``kinematic`` = tau* (after contact refinement, or ground truth for synthetic data);
-``physics`` = tau_phys (one rollout of the trained controller in simulation)."""
+from hahoi_batch.layout import TRAJECTORY_KINDS  # noqa: F401 - the values of Trajectory.kind
 
 DEFAULT_OBJECT_DENSITY = 500.0
 """kg/m^3 for objects whose mass is unknown (wood / hollow plastic is 300-700)."""
@@ -110,6 +108,7 @@ class Trajectory:
     """One kind of trajectory (kinematic or physics) of one sequence: what one set of
     ``frames.parquet`` rows holds.
 
+    kind: one of ``TRAJECTORY_KINDS``.
     frame_index: (T,) int32 0..T-1, contiguous; timestamp = frame_index / fps.
     source_frame_index: (T,) int32 index of the frame in the decoded source video.
     source_time: (T,) float64 presentation time of that frame in the source video [s].
