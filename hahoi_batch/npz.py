@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hahoi_batch.export import atomic
+from hahoi_batch import atomic
 
 
 def _flatten(obj, key: str, arrays: dict):

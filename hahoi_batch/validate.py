@@ -25,8 +25,8 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from hahoi_batch import schema
+from hahoi_batch.atomic import sha256_file
 from hahoi_batch.export import arrow
-from hahoi_batch.export.atomic import sha256_file
 from hahoi_batch.export.shard import SHARD_RE, STAGING_PREFIX
 from hahoi_batch.structures import TRACKER_MODES, TRAJECTORY_KINDS
 

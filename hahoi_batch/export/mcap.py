@@ -51,8 +51,8 @@ from mcap.exceptions import InvalidMagic
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
+from hahoi_batch.atomic import atomic_path
 from hahoi_batch.bodies.base import BodyModel
-from hahoi_batch.export.atomic import atomic_path
 from hahoi_batch.schema import SCHEMA_MAJOR, SCHEMA_VERSION, json_schema, json_validator, parse_version
 from hahoi_batch.structures import TRACKER_MODES, TRAJECTORY_KINDS, Sequence, Trajectory
 

@@ -35,9 +35,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from hahoi_batch import __version__, schema
+from hahoi_batch import __version__, atomic, schema
 from hahoi_batch.bodies.base import BodyModel
-from hahoi_batch.export import arrow, atomic
+from hahoi_batch.export import arrow
 from hahoi_batch.structures import ObjectMesh, Sequence
 
 SHARD_RE = re.compile(r"^shard-(\d{5})$")

@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hahoi_batch.atomic import atomic_path
 from hahoi_batch.bodies.base import BodyModel
-from hahoi_batch.export.atomic import atomic_path
 from hahoi_batch.geometry import rotations as rot
 from hahoi_batch.geometry.resample import resample_linear, resample_quat
 from hahoi_batch.structures import DEFAULT_OBJECT_DENSITY, ObjectMesh, Sequence

@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from hahoi_batch import atomic
 from hahoi_batch.config import Job
-from hahoi_batch.export import atomic
 
 MOTIONS = ("lift", "carry", "push", "sit")
 OBJECTS = {"lift": "box", "carry": "box", "push": "box", "sit": "chair"}

@@ -19,10 +19,9 @@ import sys
 import time
 from pathlib import Path
 
-from hahoi_batch import __version__
+from hahoi_batch import __version__, atomic
 from hahoi_batch.config import Job
 from hahoi_batch.corpus import CorpusItem, enumerate_corpus
-from hahoi_batch.export import atomic
 from hahoi_batch.export.shard import DatasetWriter, ShardWriter, read_manifest, shard_name
 from hahoi_batch.runner import pipeline
 from hahoi_batch.runner.progress import Progress

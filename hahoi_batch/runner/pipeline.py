@@ -18,9 +18,9 @@ import traceback
 from pathlib import Path
 
 from hahoi_batch import __version__
+from hahoi_batch.atomic import sha256_file
 from hahoi_batch.config import Job
 from hahoi_batch.corpus import CorpusItem, _is_remote
-from hahoi_batch.export.atomic import sha256_file
 from hahoi_batch.runner.store import Store, stage_key
 from hahoi_batch.stages.ingest import Ingested, InputError, ingest, sidecar_intrinsics
 from hahoi_batch.structures import Sequence

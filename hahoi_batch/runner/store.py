@@ -11,8 +11,7 @@ import hashlib
 import json
 from pathlib import Path
 
-from hahoi_batch import __version__, npz
-from hahoi_batch.export import atomic
+from hahoi_batch import __version__, atomic, npz
 
 
 def stage_key(stage: str, *parts: str) -> str:

@@ -568,8 +568,7 @@ def render_sequence(
     """
     import time
 
-    from hahoi_batch import __version__
-    from hahoi_batch.export import atomic
+    from hahoi_batch import __version__, atomic
 
     W, H = _check_size(size)
     if camera not in cameras.CAMERAS:

@@ -16,8 +16,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from hahoi_batch import schema
+from hahoi_batch.atomic import sha256_file
 from hahoi_batch.dataset import open_dataset
-from hahoi_batch.export.atomic import sha256_file
 from hahoi_batch.export.shard import DatasetError, DatasetWriter
 from hahoi_batch.validate import validate
 

@@ -315,9 +315,9 @@ def test_render_sequence_refuses_bad_arguments_and_duplicates(corpus, anny):
 def test_out_dir_is_a_corpus_of_videos_named_by_ground_truth_id(corpus):
     """The job's corpus enumeration finds exactly the videos, each with its sidecar and the
     ground-truth id; ingest accepts them (sidecar schema, template, decode)."""
+    from hahoi_batch.atomic import sha256_file
     from hahoi_batch.config import Corpus, IngestConfig, load_job
     from hahoi_batch.corpus import enumerate_corpus
-    from hahoi_batch.export.atomic import sha256_file
     from hahoi_batch.stages.ingest import ingest
 
     out, rendered = corpus

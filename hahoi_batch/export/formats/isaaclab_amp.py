@@ -42,8 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hahoi_batch.atomic import atomic_path
 from hahoi_batch.bodies.base import BodyModel
-from hahoi_batch.export.atomic import atomic_path
 from hahoi_batch.export.formats._motion import body_motion, xyzw_to_wxyz
 from hahoi_batch.structures import Sequence
 

@@ -47,8 +47,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hahoi_batch.atomic import atomic_path
 from hahoi_batch.bodies.base import BodyModel
-from hahoi_batch.export.atomic import atomic_path
 from hahoi_batch.export.formats._motion import body_motion
 from hahoi_batch.structures import Sequence
 
