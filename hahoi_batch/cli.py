@@ -124,7 +124,7 @@ def _cmd_export(args) -> int:
     if args.format not in FORMATS:
         raise UsageError(f"unknown format {args.format!r}; choose from {sorted(FORMATS)}")
     ds = open_dataset(args.path)
-    body = _body(ds.body_model["name"], args.body_model_dir, args.body_gender)
+    body = _body(ds.body_model.name, args.body_model_dir, args.body_gender)
     out = Path(args.out)
     n = skipped = 0
     for sid, failure in zip(ds.sequence_ids, ds.sequences["physics_failure"].to_pylist()):
@@ -150,7 +150,7 @@ def _cmd_evaluate(args) -> int:
 
     body = None
     if args.body_model_dir:  # SMPL-X / SMPL-H datasets: the model files are the user's
-        body = _body(open_dataset(args.gt).body_model["name"], args.body_model_dir, args.body_gender)
+        body = _body(open_dataset(args.gt).body_model.name, args.body_model_dir, args.body_gender)
     if args.physics:
         from hahoi_batch.evaluate import compare_physics, format_physics
 
@@ -234,7 +234,8 @@ def _cmd_physics(args) -> int:
     with both trajectory kinds, in the same shard layout. Exit 0 when every sequence succeeded,
     1 when some failed (those are written without a physics trajectory, marked not simulation-ready)."""
     from hahoi_batch.dataset import open_dataset
-    from hahoi_batch.export.shard import SHARD_RE, DatasetWriter
+    from hahoi_batch.export.shard import DatasetWriter
+    from hahoi_batch.layout import SHARD_RE
     from hahoi_batch.stages.physics.config import PhysicsConfig
     from hahoi_batch.stages.physics.ppo import Budget
     from hahoi_batch.stages.physics.stage import project_with_reports
@@ -253,13 +254,13 @@ def _cmd_physics(args) -> int:
     out = Path(args.out) if args.out else Path(str(root).rstrip("/") + "-physics")  # a shard: its dataset's root
     if out.exists() and any(out.iterdir()):
         raise UsageError(f"{out}: exists and is not empty; choose another --out")
-    body = _body(ds.body_model["name"], args.body_model_dir, args.body_gender)
+    body = _body(ds.body_model.name, args.body_model_dir, args.body_gender)
     controller = args.controller or ("mpc" if str(args.device).startswith("cpu") else "ppo")
     config = PhysicsConfig(controller=controller)
     if args.worlds is not None:
         config = config.model_copy(update={"ppo": config.ppo.model_copy(update={"num_envs": args.worlds})})
     budget = Budget(iterations=args.iterations, wall_seconds=args.seconds)
-    writer = DatasetWriter.create(out, body, shard_size=int(ds.meta["shard_size"]))
+    writer = DatasetWriter.create(out, body, shard_size=ds.meta.shard_size)
     shard_of = dict(zip(ds.sequence_ids, ds.sequences["shard"].to_pylist()))
     failed = 0
     for shard in ds.shards if only_shard is None else [only_shard]:
@@ -271,7 +272,7 @@ def _cmd_physics(args) -> int:
                 w.add(seq)
                 failed += not rep["physics_success"]
                 print(f"{seq.sequence_id}: {_physics_line(rep)}")
-    print(f"wrote {out}: {writer.finalize()['counts']['sequences']} sequences, {failed} failed physics")
+    print(f"wrote {out}: {writer.finalize().counts.sequences} sequences, {failed} failed physics")
     return 0 if failed == 0 else 1
 
 

@@ -12,7 +12,6 @@ schema version is refused. Columns of a later minor version are ignored.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -21,9 +20,9 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from hahoi_batch import schema
+from hahoi_batch import layout, schema
 from hahoi_batch.export import arrow
-from hahoi_batch.export.shard import complete_shards
+from hahoi_batch.layout import BodyModelInfo, DatasetInfo
 from hahoi_batch.structures import (
     TRACKER_MODES,
     BodyTrack,
@@ -43,9 +42,10 @@ def _known_columns(table: str) -> list[str]:
 class Dataset:
     """A read-only view of a dataset root, optionally restricted to some sequences."""
 
-    def __init__(self, root: Path, meta: dict, shards: list[str], sequences: pa.Table):
+    def __init__(self, root: Path, meta: DatasetInfo, shards: list[str], sequences: pa.Table):
         self.root = root
         self.meta = meta
+        """The dataset's ``dataset.json``."""
         self.shards = shards
         self.sequences = sequences
         """pa.Table of the ``sequences`` rows (plus a ``shard`` column), one per sequence."""
@@ -54,9 +54,9 @@ class Dataset:
     # -- metadata -----------------------------------------------------------------------------
 
     @property
-    def body_model(self) -> dict:
+    def body_model(self) -> BodyModelInfo:
         """name, joint_names, parents, shape_labels, contact_parts."""
-        return self.meta["body_model"]
+        return self.meta.body_model
 
     @property
     def sequence_ids(self) -> list[str]:
@@ -92,7 +92,7 @@ class Dataset:
     # -- frames -------------------------------------------------------------------------------
 
     def _frames_path(self, shard: str) -> Path:
-        return self.root / "shards" / shard / "frames.parquet"
+        return layout.shard_dir(self.root, shard) / layout.FRAMES_PARQUET
 
     def _check(self, sequence_id: str) -> str:
         try:
@@ -145,7 +145,7 @@ class Dataset:
         import trimesh
 
         info = self.info(sequence_id)
-        path = self.root / "shards" / info["shard"] / info["object_mesh"]
+        path = layout.shard_dir(self.root, info["shard"]) / info["object_mesh"]
         tm = trimesh.load(path, process=False, force="mesh")
         return ObjectMesh(
             vertices=np.asarray(tm.vertices, np.float32),
@@ -187,7 +187,7 @@ class Dataset:
         rel = info.get("simulation")
         if not rel:
             return None
-        return npz.load(self.root / "shards" / self._shard_of[sequence_id] / rel, Simulation)
+        return npz.load(layout.shard_dir(self.root, self._shard_of[sequence_id]) / rel, Simulation)
 
 
 def _columns(table: pa.Table, as_torch: bool) -> dict:
@@ -267,23 +267,14 @@ def replay(sim: Simulation) -> np.ndarray:
 
 
 def open_dataset(path: str | Path) -> Dataset:
-    """Open a dataset root (the directory holding ``dataset.json``)."""
+    """Open a dataset root (the directory holding ``dataset.json``). FileNotFoundError when there
+    is none, ValueError when it is unreadable, invalid or of another major schema version."""
     root = Path(path)
-    meta_path = root / "dataset.json"
-    if not meta_path.is_file():
-        raise FileNotFoundError(f"{meta_path}: no dataset.json; is {root} a hahoi dataset root?")
-    try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
-    except ValueError as e:
-        raise ValueError(f"{meta_path}: not valid JSON ({e})") from e
-    schema.check_version(meta.get("schema_version", ""), str(meta_path))
-    errors = schema.json_errors("dataset", meta)
-    if errors:
-        raise ValueError(f"{meta_path}: invalid dataset.json: {errors[0]}")
-    shards = [name for name, _ in complete_shards(root)]
+    meta = layout.read_dataset_info(root)
+    shards = [name for name, _ in layout.complete_shards(root)]
     tables = []
     for name in shards:
-        t = _read_sequences(root / "shards" / name / "sequences.parquet")
+        t = _read_sequences(layout.shard_dir(root, name) / layout.SEQUENCES_PARQUET)
         tables.append(t.append_column("shard", pa.array([name] * t.num_rows, pa.string())))
     if tables:
         sequences = pa.concat_tables(tables)

@@ -421,7 +421,7 @@ def evaluate_datasets(
     _check_options(protocol, window)
     pred_ds = pred if isinstance(pred, Dataset) else open_dataset(pred)
     gt_ds = gt if isinstance(gt, Dataset) else open_dataset(gt)
-    pred_body, gt_body = pred_ds.body_model.get("name"), gt_ds.body_model.get("name")
+    pred_body, gt_body = pred_ds.body_model.name, gt_ds.body_model.name
     if pred_body != gt_body:
         raise ValueError(f"prediction uses body model {pred_body!r}, ground truth {gt_body!r}: vertices do not correspond")
     body = body if body is not None else load_body(gt_body)

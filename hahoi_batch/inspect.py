@@ -37,9 +37,9 @@ def inspect_dataset(path) -> str:
     meta = ds.meta
     durations = [r["frame_count"] / r["fps"] for r in rows]
     lines = [
-        f"dataset {path}  (schema {meta['schema_version']}, {meta['created_by']})",
-        f"body model: {meta['body_model']['name']}  joints {len(meta['body_model']['joint_names'])}  "
-        f"shape parameters {len(meta['body_model']['shape_labels'])}  contact parts {len(meta['body_model']['contact_parts'])}",
+        f"dataset {path}  (schema {meta.schema_version}, {meta.created_by})",
+        f"body model: {meta.body_model.name}  joints {len(meta.body_model.joint_names)}  "
+        f"shape parameters {len(meta.body_model.shape_labels)}  contact parts {len(meta.body_model.contact_parts)}",
         f"shards: {len(ds.shards)}  sequences: {len(rows)}  frames per kind: {sum(r['frame_count'] for r in rows)}",
     ]
     if not rows:

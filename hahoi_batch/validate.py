@@ -27,7 +27,7 @@ import pyarrow.parquet as pq
 from hahoi_batch import schema
 from hahoi_batch.atomic import sha256_file
 from hahoi_batch.export import arrow
-from hahoi_batch.export.shard import SHARD_RE, STAGING_PREFIX
+from hahoi_batch.layout import SHARD_RE, STAGING_PREFIX
 from hahoi_batch.structures import TRACKER_MODES, TRAJECTORY_KINDS
 
 QUAT_TOL = 1e-3

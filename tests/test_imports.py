@@ -42,11 +42,9 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 module or a package (all its modules); the bare package name is its ``__init__`` only."""
 
 KNOWN_EXCEPTIONS: frozenset[tuple[str, str]] = frozenset({
-    # The reader still takes the Arrow row conversion and the complete-shard rule from the writer;
-    # both are moving below it (the dataset's layout in hahoi_batch.layout). Remove these edges as
-    # they go. The second one also closes a cycle: dataset -> export.shard -> export.usd -> dataset.
+    # The reader still takes the Arrow row conversion from the writer; it is moving below it.
+    # Remove this edge when it goes.
     ("hahoi_batch.dataset", "hahoi_batch.export.arrow"),
-    ("hahoi_batch.dataset", "hahoi_batch.export.shard"),
     # The renderer writes its ground truth as a dataset through the writer.
     ("hahoi_batch.synth.video", "hahoi_batch.export.shard"),
 })

@@ -1,12 +1,5 @@
-"""Dataset and shard writers: the only code that writes a hahoi dataset.
-
-Layout of a dataset root::
-
-    dataset.json                    schema version, conventions, body model, complete shards
-    shards/shard-NNNNN/             complete shards (renamed into place after the manifest)
-        frames.parquet sequences.parquet scenes/<id>.usdc trajectories/<id>.mcap meshes/<id>.ply
-        manifest.json               written last
-    shards/.staging-shard-NNNNN/    a shard being written; ignored by readers, rebuilt on resume
+"""Dataset and shard writers: the only code that writes a hahoi dataset (its layout and JSON
+documents are :mod:`hahoi_batch.layout`).
 
 Usage, like a LeRobot dataset writer::
 
@@ -24,25 +17,21 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import json
 import os
-import re
 import shutil
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from hahoi_batch import __version__, atomic, schema
+from hahoi_batch import __version__, atomic, layout, schema
 from hahoi_batch.bodies.base import BodyModel
 from hahoi_batch.export import arrow
+from hahoi_batch.layout import BodyModelInfo, DatasetInfo, Manifest, ShardEntry, shard_name
 from hahoi_batch.structures import ObjectMesh, Sequence
 
-SHARD_RE = re.compile(r"^shard-(\d{5})$")
-SEQUENCE_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
-STAGING_PREFIX = ".staging-"
+CREATED_BY = f"hahoi-batch {__version__}"
 ROW_GROUP_ROWS = 4096
 """Rows per Parquet row group: ~12 MB uncompressed for a 104-joint body, so a reader streams."""
 PARQUET_OPTIONS = dict(compression="zstd", compression_level=3, write_statistics=True)
@@ -52,46 +41,13 @@ class DatasetError(RuntimeError):
     """A dataset root that cannot be written or read as asked."""
 
 
-def shard_name(index: int) -> str:
-    if not 0 <= index <= 99999:
-        raise ValueError(f"shard index {index} out of range 0..99999")
-    return f"shard-{index:05d}"
-
-
-def body_model_meta(body: BodyModel) -> dict:
-    """The ``body_model`` block of dataset.json."""
-    return {
-        "name": body.name,
-        "joint_names": list(body.joint_names),
-        "parents": [int(p) for p in body.parents],
-        "shape_labels": list(body.shape_labels),
-        "contact_parts": list(body.contact_parts),
-    }
-
-
 def read_manifest(shard_dir: Path) -> dict | None:
-    """The shard's manifest if it exists and parses with a supported version, else None."""
-    path = Path(shard_dir) / "manifest.json"
-    try:
-        with open(path, encoding="utf-8") as f:
-            manifest = json.load(f)
-        schema.check_version(manifest.get("schema_version", ""), str(path))
-    except (OSError, ValueError):
-        return None
-    if schema.json_errors("manifest", manifest):
-        return None
-    return manifest
+    """The shard's manifest as a dict if it is valid (see ``layout.read_manifest``), else None.
 
-
-def complete_shards(root: Path) -> list[tuple[str, dict]]:
-    """(name, manifest) of every shard with a valid manifest, by name."""
-    shards = Path(root) / "shards"
-    out = []
-    if shards.is_dir():
-        for d in sorted(shards.iterdir()):
-            if SHARD_RE.match(d.name) and d.is_dir() and (m := read_manifest(d)) is not None:
-                out.append((d.name, m))
-    return out
+    Only for runner/driver.py, which imports it (and ``shard_name``) from here; delete it once the
+    driver calls ``layout.read_manifest`` and reads the typed Manifest."""
+    manifest = layout.read_manifest(shard_dir)
+    return None if manifest is None else manifest.to_json()
 
 
 def _fsync_dir(path: Path) -> None:
@@ -101,14 +57,6 @@ def _fsync_dir(path: Path) -> None:
             os.fsync(fd)
         finally:
             os.close(fd)
-
-
-@dataclass
-class ShardInfo:
-    name: str
-    sequences: int
-    frames: int
-    manifest_sha256: str
 
 
 class ShardWriter:
@@ -121,14 +69,14 @@ class ShardWriter:
         self.root = Path(root)
         self.name = shard_name(index)
         self.body = body
-        self.final_dir = self.root / "shards" / self.name
+        self.final_dir = layout.shard_dir(self.root, self.name)
         if self.final_dir.exists():
             raise DatasetError(f"{self.final_dir}: shard already exists; refusing to overwrite it")
-        self.dir = self.root / "shards" / f"{STAGING_PREFIX}{self.name}"
+        self.dir = layout.staging_dir(self.root, self.name)
         if self.dir.exists():  # left by a killed run: rebuilt from scratch (writes are deterministic)
             shutil.rmtree(self.dir)
         self.dir.mkdir(parents=True)
-        self._frames_tmp = self.dir / f"{atomic.TMP_PREFIX}frames.parquet"
+        self._frames_tmp = self.dir / f"{atomic.TMP_PREFIX}{layout.FRAMES_PARQUET}"
         self._frames = pq.ParquetWriter(self._frames_tmp, schema.arrow_schema("frames"), **PARQUET_OPTIONS)
         self._pending: list[pa.Table] = []
         self._pending_rows = 0
@@ -142,8 +90,8 @@ class ShardWriter:
         from hahoi_batch.export import mcap, usd
 
         sid = seq.sequence_id
-        if not SEQUENCE_ID_RE.match(sid):
-            raise DatasetError(f"sequence id {sid!r} is not a safe file name ([A-Za-z0-9._-], max 128)")
+        if not layout.is_sequence_id(sid):
+            raise DatasetError(f"sequence id {sid!r} is not a safe file name ({layout.SEQUENCE_ID_PATTERN})")
         if self._rows and sid <= self._rows[-1]["sequence_id"]:
             raise DatasetError(f"sequences must be added in ascending id order: {sid!r} after {self._rows[-1]['sequence_id']!r}")
         joint_count = len(self.body.joint_names)
@@ -151,9 +99,9 @@ class ShardWriter:
             if traj.body.joint_rot.shape[1] != joint_count:
                 raise DatasetError(f"{sid}: {traj.kind} trajectory has {traj.body.joint_rot.shape[1]} joints, body model {self.body.name} has {joint_count}")
         files = {
-            "scene": f"scenes/{sid}.usdc",
-            "trajectory": f"trajectories/{sid}.mcap",
-            "mesh": f"meshes/{sid}.ply",
+            "scene": layout.scene_path(sid),
+            "trajectory": layout.trajectory_path(sid),
+            "mesh": layout.mesh_path(sid),
         }
         # The scene animates the simulated trajectory only when it tracked the whole reference.
         kind = "physics" if seq.sim_ready else "kinematic"
@@ -161,8 +109,7 @@ class ShardWriter:
         if seq.simulation is not None and seq.simulation.model_mjb.size:
             from hahoi_batch import npz
 
-            files["simulation"] = f"simulation/{sid}.npz"
-            (self.dir / "simulation").mkdir(exist_ok=True)
+            files["simulation"] = layout.simulation_path(sid)
             npz.save(self.dir / files["simulation"], seq.simulation)
         mcap.write_trajectory(self.dir / files["trajectory"], seq, self.body, tuple(self.body.contact_parts))
         _write_mesh(self.dir / files["mesh"], seq.mesh)
@@ -187,36 +134,34 @@ class ShardWriter:
         self._pending = [rest] if rest.num_rows else []
         self._pending_rows = rest.num_rows
 
-    def finalize(self) -> ShardInfo:
-        """Close the tables, write the manifest last, and rename the shard into place."""
+    def finalize(self) -> ShardEntry:
+        """Close the tables, write the manifest last, and rename the shard into place. Returns
+        the shard's entry for dataset.json."""
         self._flush(final=True)
         self._frames.close()
-        os.replace(self._frames_tmp, self.dir / "frames.parquet")
-        with atomic.atomic_path(self.dir / "sequences.parquet") as tmp:
+        os.replace(self._frames_tmp, self.dir / layout.FRAMES_PARQUET)
+        with atomic.atomic_path(self.dir / layout.SEQUENCES_PARQUET) as tmp:
             pq.write_table(arrow.sequences_table(self._rows), tmp, **PARQUET_OPTIONS)
 
         entries = []
         for path in sorted(p for p in self.dir.rglob("*") if p.is_file()):
-            rel = path.relative_to(self.dir).as_posix()
             digest, size = atomic.sha256_file(path)
-            entries.append({"path": rel, "size": size, "sha256": digest})
-        manifest = {
-            "format": "hahoi-shard",
-            "schema_version": schema.SCHEMA_VERSION,
-            "shard": self.name,
-            "created_by": f"hahoi-batch {__version__}",
-            "files": entries,
-            "rows": {"frames": self._frame_rows, "sequences": len(self._rows)},
-            "sequence_ids": [r["sequence_id"] for r in self._rows],
-        }
-        text = json.dumps(manifest, indent=1, sort_keys=True) + "\n"
+            entries.append(layout.FileEntry(path.relative_to(self.dir).as_posix(), size, digest))
+        text = Manifest(
+            schema_version=schema.SCHEMA_VERSION,
+            shard=self.name,
+            created_by=CREATED_BY,
+            files=tuple(entries),
+            rows=layout.Rows(frames=self._frame_rows, sequences=len(self._rows)),
+            sequence_ids=tuple(r["sequence_id"] for r in self._rows),
+        ).dumps()
         for sub in {p.parent for p in self.dir.rglob("*")} | {self.dir}:
             _fsync_dir(sub)
-        atomic.write_text(self.dir / "manifest.json", text)
+        atomic.write_text(self.dir / layout.MANIFEST_JSON, text)
         _fsync_dir(self.dir)
         os.replace(self.dir, self.final_dir)
         _fsync_dir(self.final_dir.parent)
-        return ShardInfo(self.name, len(self._rows), self._frame_rows, hashlib.sha256(text.encode()).hexdigest())
+        return ShardEntry(self.name, len(self._rows), self._frame_rows, hashlib.sha256(text.encode()).hexdigest())
 
     def abort(self) -> None:
         with contextlib.suppress(Exception):
@@ -245,7 +190,7 @@ class DatasetWriter:
         root = Path(root)
         if root.exists() and any(root.iterdir()):
             raise DatasetError(f"{root}: not empty; use DatasetWriter.resume() to continue a dataset")
-        (root / "shards").mkdir(parents=True, exist_ok=True)
+        (root / layout.SHARDS_DIR).mkdir(parents=True, exist_ok=True)
         writer = cls(root, body, shard_size)
         writer.finalize()
         return writer
@@ -254,28 +199,29 @@ class DatasetWriter:
     def resume(cls, root, body: BodyModel, shard_size: int | None = None) -> "DatasetWriter":
         """Continue the dataset at ``root``; its body model and shard size must match."""
         root = Path(root)
-        meta_path = root / "dataset.json"
+        meta_path = root / layout.DATASET_JSON
         try:
-            meta = json.loads(meta_path.read_text(encoding="utf-8"))
+            info = layout.read_dataset_info(root)
+        except schema.SchemaVersionError:
+            raise  # another major version: the reader's error, not "unreadable"
         except (OSError, ValueError) as e:
-            raise DatasetError(f"{meta_path}: cannot resume, unreadable dataset.json ({e})") from e
-        schema.check_version(meta.get("schema_version", ""), str(meta_path))
-        if meta.get("body_model") != body_model_meta(body):
-            raise DatasetError(f"{meta_path}: written with body model {meta.get('body_model', {}).get('name')!r} and another joint layout; cannot resume with {body.name!r}")
-        if shard_size is not None and meta.get("shard_size") != shard_size:
-            raise DatasetError(f"{meta_path}: shard_size is {meta.get('shard_size')}, job asks for {shard_size}; use a new output directory")
-        return cls(root, body, int(meta["shard_size"]))
+            raise DatasetError(f"cannot resume: {e}") from e
+        if info.body_model != BodyModelInfo.of(body):
+            raise DatasetError(f"{meta_path}: written with body model {info.body_model.name!r} and another joint layout; cannot resume with {body.name!r}")
+        if shard_size is not None and info.shard_size != shard_size:
+            raise DatasetError(f"{meta_path}: shard_size is {info.shard_size}, job asks for {shard_size}; use a new output directory")
+        return cls(root, body, info.shard_size)
 
     @classmethod
     def open(cls, root, body: BodyModel, shard_size: int) -> "DatasetWriter":
         """Resume when ``root/dataset.json`` exists, else create."""
         root = Path(root)
-        if (root / "dataset.json").exists():
+        if (root / layout.DATASET_JSON).exists():
             return cls.resume(root, body, shard_size)
         return cls.create(root, body, shard_size)
 
     def is_complete(self, index: int) -> bool:
-        return read_manifest(self.root / "shards" / shard_name(index)) is not None
+        return layout.read_manifest(layout.shard_dir(self.root, shard_name(index))) is not None
 
     @contextlib.contextmanager
     def shard(self, index: int):
@@ -289,34 +235,19 @@ class DatasetWriter:
         writer.finalize()
         self.finalize()
 
-    def finalize(self) -> dict:
+    def finalize(self) -> DatasetInfo:
         """Rewrite dataset.json from the complete shards on disk (atomic)."""
         shards = []
-        for name, manifest in complete_shards(self.root):
-            text = (self.root / "shards" / name / "manifest.json").read_bytes()
-            shards.append({
-                "name": name,
-                "sequences": manifest["rows"]["sequences"],
-                "frames": manifest["rows"]["frames"],
-                "manifest_sha256": hashlib.sha256(text).hexdigest(),
-            })
-        meta = {
-            "format": "hahoi",
-            "schema_version": schema.SCHEMA_VERSION,
-            "created_by": f"hahoi-batch {__version__}",
-            "conventions": {
-                "length_unit": "m", "time_unit": "s", "angle_unit": "rad", "up_axis": "z",
-                "ground_z": 0.0, "gravity": [0.0, 0.0, -9.81], "quaternion_order": "xyzw",
-            },
-            "body_model": body_model_meta(self.body),
-            "trajectory_kinds": ["kinematic", "physics"],
-            "shard_size": self.shard_size,
-            "counts": {
-                "shards": len(shards),
-                "sequences": sum(s["sequences"] for s in shards),
-                "frames": sum(s["frames"] for s in shards),
-            },
-            "shards": shards,
-        }
-        atomic.write_text(self.root / "dataset.json", json.dumps(meta, indent=1) + "\n")
-        return meta
+        for name, manifest in layout.complete_shards(self.root):
+            text = (layout.shard_dir(self.root, name) / layout.MANIFEST_JSON).read_bytes()
+            shards.append(ShardEntry(name, manifest.rows.sequences, manifest.rows.frames, hashlib.sha256(text).hexdigest()))
+        info = DatasetInfo(
+            schema_version=schema.SCHEMA_VERSION,
+            created_by=CREATED_BY,
+            body_model=BodyModelInfo.of(self.body),
+            shard_size=self.shard_size,
+            counts=layout.Counts.of(tuple(shards)),
+            shards=tuple(shards),
+        )
+        atomic.write_text(self.root / layout.DATASET_JSON, info.dumps())
+        return info

@@ -67,6 +67,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hahoi_batch import layout
 from hahoi_batch.geometry import render as R
 from hahoi_batch.structures import Camera, Sequence, replace
 from hahoi_batch.synth import cameras
@@ -452,15 +453,15 @@ def write_ground_truth(root, sequences: list[Sequence], body, shard_size: int = 
     """Add ``sequences`` to the ground-truth dataset at ``root`` (created when absent) as new
     shards of up to ``shard_size`` sequences (sorted by id). ValueError when an id is already in
     the dataset or given twice. Returns ``root``."""
-    from hahoi_batch.export.shard import DatasetWriter, complete_shards
+    from hahoi_batch.export.shard import DatasetWriter
 
     root = Path(root)
     writer = DatasetWriter.open(root, body, shard_size)
     existing: set[str] = set()
     index = 0
-    for name, manifest in complete_shards(root):
-        existing.update(manifest["sequence_ids"])
-        index = max(index, int(name.removeprefix("shard-")) + 1)
+    for name, manifest in layout.complete_shards(root):
+        existing.update(manifest.sequence_ids)
+        index = max(index, layout.shard_index(name) + 1)
     seqs = sorted(sequences, key=lambda s: s.sequence_id)
     counts = Counter(s.sequence_id for s in seqs)
     clash = sorted(i for i, n in counts.items() if i in existing or n > 1)
@@ -476,9 +477,7 @@ def write_ground_truth(root, sequences: list[Sequence], body, shard_size: int = 
 
 def ground_truth_ids(root) -> set[str]:
     """Sequence ids in the (complete shards of the) dataset at ``root``; empty when absent."""
-    from hahoi_batch.export.shard import complete_shards
-
-    return {sid for _, m in complete_shards(Path(root)) for sid in m["sequence_ids"]}
+    return {sid for _, m in layout.complete_shards(root) for sid in m.sequence_ids}
 
 
 # --- one sequence ----------------------------------------------------------------------------

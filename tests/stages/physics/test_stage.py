@@ -226,7 +226,7 @@ def test_cli_physics_writes_both_kinds(anny, tmp_path, capsys):
     assert rc in (0, 1) and "synth-lift-box-000004" in text and ("success" in text or "FAILED" in text)
     assert validate(out).ok
     ds = open_dataset(out)
-    assert ds.meta["shard_size"] == 2 and ds.shards == ["shard-00000"]
+    assert ds.meta.shard_size == 2 and ds.shards == ["shard-00000"]
     info = ds.info("synth-lift-box-000004")
     assert info["kinds"] == (["kinematic", "physics"] if rc == 0 else ["kinematic"]) and info["sim_ready"] == (rc == 0)
     assert main(["physics", str(root), "--out", str(out)]) == 2  # refuses a non-empty output
