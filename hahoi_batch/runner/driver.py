@@ -25,7 +25,10 @@ from hahoi_batch.corpus import CorpusItem, enumerate_corpus
 from hahoi_batch.export.shard import DatasetWriter, ShardWriter, read_manifest, shard_name
 from hahoi_batch.runner import pipeline
 from hahoi_batch.runner.progress import Progress
+from hahoi_batch.runner.record import SequenceRecord
 from hahoi_batch.runner.store import Store
+from hahoi_batch.stages.base import Stage, check_graph
+from hahoi_batch.stages.graph import GRAPH
 
 SYSTEM_RETRIES = 3
 """Ray-level re-executions of a task whose worker process or node died."""
@@ -35,19 +38,19 @@ def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
-def write_shard(job: Job, index: int, records: list[dict]) -> dict:
+def write_shard(job: Job, index: int, records: list[SequenceRecord]) -> dict:
     """Write shard ``index`` from the successful records (a Ray task). Idempotent: a shard that
     is already complete with the same sequences is left as it is."""
     body = pipeline.body_model(job.body_model)
     root = Path(job.output)
-    ids = sorted(r["sequence_id"] for r in records)
+    ids = sorted(r.sequence_id for r in records)
     existing = read_manifest(root / "shards" / shard_name(index))
     if existing is not None and existing["sequence_ids"] == ids:
         return {"index": index, "sequences": len(ids), "frames": existing["rows"]["frames"], "reused": True}
     t0 = time.perf_counter()
     writer = ShardWriter(root, index, body)
     try:
-        for r in sorted(records, key=lambda r: r["sequence_id"]):
+        for r in sorted(records, key=lambda r: r.sequence_id):
             writer.add(pipeline.load_final(r, job))
         info = writer.finalize()
     except BaseException:
@@ -76,8 +79,8 @@ def _init_ray(job: Job):
     return ray
 
 
-def _options(stage_cfg) -> dict:
-    r = stage_cfg.resources
+def _options(r) -> dict:
+    """Ray task options from a stage's ``Resources``."""
     opts = {"num_cpus": r.num_cpus, "num_gpus": r.num_gpus, "max_retries": SYSTEM_RETRIES, "retry_exceptions": False}
     if r.memory_mb:
         opts["memory"] = r.memory_mb * 1024 * 1024
@@ -93,29 +96,30 @@ class _Tally:
         self.stage = collections.defaultdict(lambda: {"executed": 0, "cached": 0, "seconds": 0.0, "attempts": 0})
         self.failures: list[dict] = []
 
-    def add(self, rec: dict, previous_run: bool = False) -> None:
-        self.status["ok" if rec["status"] == pipeline.OK else "failed"] += 1
+    def add(self, rec: SequenceRecord, previous_run: bool = False) -> None:
+        self.status["ok" if rec.ok else "failed"] += 1
         if previous_run:
             self.status["from_previous_run"] += 1
-        if rec["status"] == pipeline.OK:
-            self.frames += int(rec.get("frames", 0))
+        if rec.ok:
+            self.frames += rec.frames
         else:
-            e = rec["error"]
-            self.failures.append({"sequence_id": rec["sequence_id"], "uri": rec["uri"], "stage": e["stage"],
-                                  "error": e["class"], "message": e["message"], "attempts": e["attempts"],
-                                  "permanent": e["permanent"]})
+            e = rec.error
+            self.failures.append({"sequence_id": rec.sequence_id, "uri": rec.uri, "stage": e.stage, "error": e.error,
+                                  "message": e.message, "attempts": e.attempts, "permanent": e.permanent})
         if previous_run:
             return
-        for name, info in rec["stages"].items():
+        for name, run in rec.stages.items():
             s = self.stage[name]
-            s["cached" if info.get("cached") else "executed"] += 1
-            s["seconds"] += float(info.get("seconds", 0.0))
-            s["attempts"] += int(info.get("attempts", 0))
+            s["cached" if run.cached else "executed"] += 1
+            s["seconds"] += run.seconds
+            s["attempts"] += run.attempts
 
 
-def convert(job: Job, job_file: str | None = None, stream=None) -> dict:
-    """Run the job; returns the job report (also written to ``<output>/job_report.json``)."""
+def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Stage, ...] = GRAPH) -> dict:
+    """Run the job through ``graph`` (the stage declarations; default ``stages.graph.GRAPH``);
+    returns the job report (also written to ``<output>/job_report.json``)."""
     stream = stream or sys.stderr
+    check_graph(graph)
     started = _now()
     t_start = time.perf_counter()
     items = enumerate_corpus(job.corpus)
@@ -135,7 +139,8 @@ def convert(job: Job, job_file: str | None = None, stream=None) -> dict:
         if manifest is not None:
             skipped_shards += 1
             for item in members:
-                rec = store.get_result(item.sequence_id) or {**pipeline.new_record(item)}
+                doc = store.get_result(item.sequence_id)
+                rec = pipeline.new_record(item) if doc is None else SequenceRecord.from_json(doc)
                 tally.add(rec, previous_run=True)
             continue
         todo.extend((index, item) for item in members)
@@ -146,61 +151,58 @@ def convert(job: Job, job_file: str | None = None, stream=None) -> dict:
     stream.flush()
 
     ray = _init_ray(job)
-    ingest_t = ray.remote(pipeline.step_ingest).options(**_options(job.stages.ingest))
-    synth_t = ray.remote(pipeline.step_synth).options(**_options(job.stages.synth))
-    human_t = ray.remote(pipeline.step_human).options(**_options(job.stages.human))
-    object_t = ray.remote(pipeline.step_object).options(**_options(job.stages.object))
-    # tau0 of a video (contacts, QC) costs real CPU; a synthetic sequence only gets checked
-    kin_t = ray.remote(pipeline.step_kinematic).options(num_cpus=1, max_retries=SYSTEM_RETRIES)
-    phys_t = ray.remote(pipeline.step_physics).options(**_options(job.stages.physics))
-    # physics.batch_size > 1: kinematic results wait for a batch, which one task projects
-    batch_size = job.stages.physics.batch_size if job.stages.physics.enabled else 1
-    batch_t = ray.remote(pipeline.step_physics_batch).options(**_options(job.stages.physics))
-    shard_t = ray.remote(write_shard).options(**_options(job.stages.export))
+    # one task per stage and sequence, chained by refs; a batching last stage (physics with
+    # batch_size > 1) gathers finished records into batches, one task each
+    last = graph[-1]
+    batch_size = last.batch_size(job) if last.enabled(job) else 1
+    chained = graph if batch_size == 1 else graph[:-1]
+    graph_ref = None if graph is GRAPH else ray.put(tuple(graph))
+    start_t = ray.remote(pipeline.start).options(**_options(graph[0].resources_of(job)))
+    step_t = {s.name: ray.remote(pipeline.step).options(**_options(s.resources_of(job))) for s in chained[1:]}
+    batch_t = ray.remote(pipeline.step_batch).options(**_options(last.resources_of(job)))
+    shard_t = ray.remote(write_shard).options(**_options(job.stages.export.resources))
     job_ref = ray.put(job)
     cpus = int(ray.cluster_resources().get("CPU", 1))
     max_in_flight = job.ray.max_in_flight or max(2, 2 * cpus)
 
     remaining = collections.Counter(index for index, _ in todo)
-    ok_records: dict[int, list[dict]] = collections.defaultdict(list)
-    in_flight: dict = {}  # final ref -> shard index
-    kin_flight: dict = {}  # kinematic ref -> shard index (batched physics)
-    waiting: list[tuple[int, dict]] = []  # kinematic records waiting for a physics batch
-    batches: dict = {}  # physics batch ref -> shard indices
+    ok_records: dict[int, list[SequenceRecord]] = collections.defaultdict(list)
+    in_flight: dict = {}  # last chained ref -> shard index
+    waiting: list[tuple[int, SequenceRecord]] = []  # records waiting for a batch of the last stage
+    batches: dict = {}  # batch ref -> shard indices
     shard_refs: dict = {}
     shard_stats = {"written": 0, "reused": 0, "skipped": skipped_shards, "seconds": 0.0}
     queue = collections.deque(todo)
     interrupted = False
-    chain = (synth_t, human_t, object_t, kin_t) + ((phys_t,) if batch_size == 1 else ())
 
     def running() -> int:
-        return len(in_flight) + len(kin_flight) + len(waiting) + sum(len(v) for v in batches.values())
+        return len(in_flight) + len(waiting) + sum(len(v) for v in batches.values())
 
-    def finish(index: int, rec: dict) -> None:
-        store.put_result(rec["sequence_id"], rec)
+    def finish(index: int, rec: SequenceRecord) -> None:
+        pipeline.close_record(rec)
+        store.put_result(rec.sequence_id, rec.to_json())
         tally.add(rec)
-        ok = rec["status"] == pipeline.OK
-        progress.update(done=int(ok), failed=int(not ok), frames=rec.get("frames", 0) if ok else 0)
-        if ok:
+        progress.update(done=int(rec.ok), failed=int(not rec.ok), frames=rec.frames if rec.ok else 0)
+        if rec.ok:
             ok_records[index].append(rec)
         remaining[index] -= 1
         if remaining[index] == 0:  # written even when empty: it records the shard as done
             shard_refs[shard_t.remote(job_ref, index, ok_records.pop(index, []))] = index
 
     try:
-        while queue or in_flight or kin_flight or waiting or batches or shard_refs:
+        while queue or in_flight or waiting or batches or shard_refs:
             while queue and running() < max_in_flight:
                 index, item = queue.popleft()
-                ref = ingest_t.remote(item, job_ref)
-                for step in chain:
-                    ref = step.remote(ref, job_ref)
-                (in_flight if batch_size == 1 else kin_flight)[ref] = index
+                ref = start_t.remote(item, job_ref, graph_ref)
+                for s in chained[1:]:
+                    ref = step_t[s.name].remote(s.name, job_ref, graph_ref, ref)
+                in_flight[ref] = index
             # full batches; the last, partial one when nothing else can join it
-            while len(waiting) >= batch_size or (waiting and not kin_flight and (not queue or running() >= max_in_flight)):
+            while len(waiting) >= batch_size or (waiting and not in_flight and (not queue or running() >= max_in_flight)):
                 group, waiting[:] = waiting[:batch_size], waiting[batch_size:]
-                batches[batch_t.remote(job_ref, *(rec for _, rec in group))] = [index for index, _ in group]
+                batches[batch_t.remote(last.name, job_ref, graph_ref, *(rec for _, rec in group))] = [index for index, _ in group]
             progress.update(running=running())
-            ready, _ = ray.wait(list(in_flight) + list(kin_flight) + list(batches) + list(shard_refs), num_returns=1, timeout=1.0)
+            ready, _ = ray.wait(list(in_flight) + list(batches) + list(shard_refs), num_returns=1, timeout=1.0)
             for ref in ready:
                 if ref in shard_refs:
                     shard_refs.pop(ref)
@@ -208,17 +210,15 @@ def convert(job: Job, job_file: str | None = None, stream=None) -> dict:
                     shard_stats["reused" if info["reused"] else "written"] += 1
                     shard_stats["seconds"] += info.get("seconds", 0.0)
                     writer.finalize()  # dataset.json now lists the new shard
-                elif ref in kin_flight:
-                    index, rec = kin_flight.pop(ref), ray.get(ref)
-                    if rec["status"] == pipeline.OK:
-                        waiting.append((index, rec))
-                    else:
-                        finish(index, rec)
                 elif ref in batches:
                     for index, rec in zip(batches.pop(ref), ray.get(ref)):
                         finish(index, rec)
                 else:
-                    finish(in_flight.pop(ref), ray.get(ref))
+                    index, rec = in_flight.pop(ref), ray.get(ref)
+                    if batch_size > 1 and rec.ok:
+                        waiting.append((index, rec))
+                    else:
+                        finish(index, rec)
     except KeyboardInterrupt:
         interrupted = True
     finally:

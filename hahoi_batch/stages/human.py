@@ -30,6 +30,7 @@ import numpy as np
 from hahoi_batch.fitting.fit import Ground, HumanFit, fit_sequence
 from hahoi_batch.fitting.skeleton import Skeleton, sole_heights
 from hahoi_batch.fitting.world import FOOT_POINTS, WorldFrame, estimate_world
+from hahoi_batch.stages.base import SetupError, Stage
 from hahoi_batch.stages.human_config import HumanConfig
 from hahoi_batch.structures import BodyTrack, Camera
 
@@ -317,3 +318,22 @@ def human_from_params(params, body_model, intrinsics: np.ndarray, times: np.ndar
 
 __all__ = ["HumanConfig", "HumanResult", "intrinsics_prior", "reconstruct_human", "fit_world", "human_qc",
            "human_from_params"]
+
+
+def _run(inp) -> HumanResult:
+    """The stage's run (``stages.base.Stage``): the ingested video and its sidecar's inputs."""
+    from hahoi_batch.perception.models import ModelsMissing
+    from hahoi_batch.stages.ingest import sidecar_intrinsics
+    from hahoi_batch.stages.sidecar import precomputed_inputs
+
+    ingested = inp.load("ingest")
+    try:
+        return reconstruct_human(ingested.local_path, inp.body, inp.config, intrinsics=sidecar_intrinsics(ingested.sidecar),
+                                 **precomputed_inputs(ingested.sidecar, "human"))
+    except ModelsMissing as e:
+        raise SetupError(str(e)) from e
+
+
+STAGE = Stage("human", HumanResult, _run, needs=("ingest",), applies=lambda kind: kind == "video", config=HumanConfig,
+              qc=lambda result: result.qc)
+"""The human anchor of a video: keypoints, temporal fit, world frame, camera."""

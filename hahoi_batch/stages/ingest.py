@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from hahoi_batch import schema
+from hahoi_batch.stages.base import Stage
 from hahoi_batch.stages.ingest_config import IngestConfig
 from hahoi_batch.structures import ObjectMesh
 from hahoi_batch.video import InputError, probe
@@ -108,8 +109,6 @@ def ingest(sequence_id: str, uri: str, local_path: str, kind: str, source_sha256
         obj = sidecar.get("object", {})
         if "template" in obj:
             template = load_template(Path(obj["template"]), obj.get("template_unit", "m"), obj.get("category", "object"))
-            if "mass" in obj:
-                template.mass = float(obj["mass"])
     if kind == "synth":
         spec = _read_json(path, "synthetic spec")
         errors = schema.json_errors("synth", spec)
@@ -122,3 +121,13 @@ def ingest(sequence_id: str, uri: str, local_path: str, kind: str, source_sha256
     meta = VideoMeta(info.width, info.height, info.fps, info.frame_count, info.rotation,
                      np.asarray(info.times, np.float64), info.variable_rate, info.codec)
     return Ingested(sequence_id, uri, str(path), kind, source_sha256, sidecar, meta, None, template)
+
+
+def _run(inp) -> Ingested:
+    """The stage's run (``stages.base.Stage``): the record's input, hashed and localised by the runner."""
+    r = inp.record
+    return ingest(r.sequence_id, r.uri, r.local_path, r.kind, r.source_sha256, r.sidecar, inp.config)
+
+
+STAGE = Stage("ingest", Ingested, _run, config=IngestConfig, uses_body=False)
+"""Read and check one corpus input: video decode and probe, sidecar, synthetic spec."""

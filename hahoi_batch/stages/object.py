@@ -48,6 +48,7 @@ from hahoi_batch.perception.object_tracker import (
     HEALTHY, INTERPOLATED, REREGISTER, ObjectTracker, TrackResult, depth_gaps, interpolate_frozen, rotation_grid,
     shifted_along_rays,
 )
+from hahoi_batch.stages.base import Stage
 from hahoi_batch.stages.object_config import ObjectConfig
 from hahoi_batch.structures import ObjectMesh, ObjectTrack, Trajectory, TRACKER_MODES
 from hahoi_batch.video import InputError
@@ -361,6 +362,8 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
     qc.update(scale=scale, mesh_source=sources["mesh"], masks_source=sources["masks"], reregistrations=result.reregistrations,
               rendered_mask_iou=float(np.median(result.iou[tracked])) if tracked.any() else None)
     sources["mesh_info"] = {k: v for k, v in mesh_info.items() if k != "source"}
+    if "mass" in (sidecar.get("object") or {}):  # the sidecar's mass holds whatever the mesh's volume
+        mesh.mass = float(sidecar["object"]["mass"])
     return ObjectResult(mesh=mesh, track=track, visible=visible, qc=qc, timings=timings, sources=sources,
                         masks=masks if keep_masks else None)
 
@@ -674,6 +677,17 @@ def assemble_kinematic(human, obj: ObjectResult, body_model) -> Trajectory:
         source_time=np.asarray(human.times, np.float64), body=human.body, object=obj.track, camera=human.camera,
         contacts=proximity_contacts(body_model, human.body, obj.mesh, obj.track),
     )
+
+
+def _run(inp) -> ObjectResult:
+    """The stage's run (``stages.base.Stage``): the ingested video, its sidecar and the human anchor."""
+    ingested = inp.load("ingest")
+    return reconstruct_object(ingested.local_path, inp.load("human"), inp.body, ingested.sidecar, inp.config)
+
+
+STAGE = Stage("object", ObjectResult, _run, needs=("ingest", "human"), applies=lambda kind: kind == "video", config=ObjectConfig,
+              qc=lambda result: result.qc)
+"""The object of a video, relative to the human anchor: mesh, scale, world track with health."""
 
 
 __all__ = ["ObjectConfig", "ObjectResult", "NoObjectError", "reconstruct_object", "canonical_mesh", "fit_primitive",

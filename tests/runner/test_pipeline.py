@@ -36,23 +36,23 @@ def test_failures_have_clear_reasons(job_and_items):
     }
     for sid, (stage, cls, msg) in expect.items():
         rec = pipeline.run_sequence(items[sid], job)
-        assert rec["status"] == "failed", sid
-        e = rec["error"]
-        assert (e["stage"], e["class"]) == (stage, cls), (sid, e)
-        assert msg in e["message"], (sid, e["message"])
-        assert e["permanent"] and e["attempts"] == 1
+        assert rec.status == "failed", sid
+        e = rec.error
+        assert (e.stage, e.error) == (stage, cls), (sid, e)
+        assert msg in e.message, (sid, e.message)
+        assert e.permanent and e.attempts == 1
 
 
 def test_transient_failure_is_retried_then_cached(job_and_items):
     job, items = job_and_items
     rec = pipeline.run_sequence(items["s000"], job)
-    assert rec["status"] == "ok", rec["error"]
-    assert rec["stages"]["synth"]["attempts"] == 3  # two injected failures, then success
-    assert rec["frames"] == 8
+    assert rec.status == "ok", rec.error
+    assert rec.stages["synth"].attempts == 3  # two injected failures, then success
+    assert rec.frames == 8 and rec.final == "synth"
     again = pipeline.run_sequence(items["s000"], job)
-    assert again["stages"]["ingest"]["cached"] and again["stages"]["synth"]["cached"]
-    assert again["key"] == rec["key"]
-    assert Store(job.work_path).has("synth", rec["key"])
+    assert again.stages["ingest"].cached and again.stages["synth"].cached
+    assert again.keys == rec.keys
+    assert Store(job.work_path).has("synth", rec.keys["synth"])
 
 
 def test_retries_exhausted(tmp_path):
@@ -64,12 +64,9 @@ def test_retries_exhausted(tmp_path):
         testing={"inject_failures": [{"stage": "synth", "sequence_id": "s000", "times": 5}]},
     )
     rec = pipeline.run_sequence(enumerate_corpus(job.corpus)[0], job)
-    assert rec["status"] == "failed"
-    assert (
-        rec["error"]["class"] == "RuntimeError"
-        and rec["error"]["attempts"] == 2
-        and not rec["error"]["permanent"]
-    )
+    assert rec.status == "failed"
+    assert rec.error.error == "RuntimeError" and rec.error.attempts == 2 and not rec.error.permanent
+    assert "injected failure 2/5" in rec.error.traceback
 
 
 @pytest.mark.slow
@@ -91,19 +88,19 @@ def test_video_runs_human_and_object_stages_into_a_kinematic_sequence(tmp_path, 
     _, job = make_job(tmp_path, corpus, include=["dumbbell_squat.mp4"])
     [item] = enumerate_corpus(job.corpus)
     rec = pipeline.run_sequence(item, job)
-    assert rec["status"] == "ok", rec.get("error")
-    assert rec["stages"]["human"]["attempts"] == 1 and not rec["stages"]["human"]["cached"]
-    assert rec["human_qc"]["reproj_median_frac"] < 0.02 and rec["frames"] == 111
-    assert rec["final"] == "kinematic" and rec["object_qc"]["visible_share"] > 0.9
-    assert rec["object_qc"]["mean_health"] > 0.6 and rec["object_qc"]["mesh_source"] == "primitive"
-    assert rec["object_qc"]["below_floor_max_m"] <= 0.02
-    seq = Store(job.work_path).get("kinematic", rec["key"], Sequence)
+    assert rec.status == "ok", rec.error
+    assert rec.stages["human"].attempts == 1 and not rec.stages["human"].cached
+    assert rec.qc["human"]["reproj_median_frac"] < 0.02 and rec.frames == 111
+    assert rec.final == "kinematic" and rec.qc["object"]["visible_share"] > 0.9
+    assert rec.qc["object"]["mean_health"] > 0.6 and rec.qc["object"]["mesh_source"] == "primitive"
+    assert rec.qc["object"]["below_floor_max_m"] <= 0.02
+    seq = Store(job.work_path).get("kinematic", rec.keys["kinematic"], Sequence)
     traj = seq.trajectories["kinematic"]
     assert traj.num_frames == 111 and traj.object.pos.shape == (111, 3) and np.isfinite(traj.object.pos).all()
     assert seq.mesh.vertices.shape[1] == 3 and 0 <= seq.qc["mean_health"] <= 1
     again = pipeline.run_sequence(item, job)
-    assert again["stages"]["human"]["cached"] and again["stages"]["object"]["cached"]
-    assert again["human_key"] == rec["human_key"] and again["object_key"] == rec["object_key"]
+    assert again.stages["human"].cached and again.stages["object"].cached
+    assert again.keys == rec.keys
 
 
 def test_missing_models_fail_the_human_stage_at_once(tmp_path, monkeypatch):
@@ -114,6 +111,6 @@ def test_missing_models_fail_the_human_stage_at_once(tmp_path, monkeypatch):
     _, job = make_job(tmp_path, SAMPLES, include=["table_lift.mp4"])
     [item] = enumerate_corpus(job.corpus)
     rec = pipeline.run_sequence(item, job)
-    e = rec["error"]
-    assert (e["stage"], e["class"], e["attempts"], e["permanent"]) == ("human", "SetupError", 1, True)
-    assert "hahoi-batch models pull" in e["message"]
+    e = rec.error
+    assert (e.stage, e.error, e.attempts, e.permanent) == ("human", "SetupError", 1, True)
+    assert "hahoi-batch models pull" in e.message

@@ -49,6 +49,7 @@ import numpy as np
 from hahoi_batch.bodies.base import BodyModel
 from hahoi_batch.geometry import rotations as rot
 from hahoi_batch.geometry.resample import resample_linear, resample_nearest, resample_quat
+from hahoi_batch.stages.base import SEQUENCE, Stage, StageInput
 from hahoi_batch.stages.physics.collision import decompose, mass_properties
 from hahoi_batch.stages.physics.config import PhysicsConfig
 from hahoi_batch.stages.physics.env import HOIEnv, Reference
@@ -439,3 +440,18 @@ def project(
     not modified. ``checkpoint_dir``: resume / write PPO checkpoints there (one directory per batch
     of sequences). ``budget``: training limits (default: the config's)."""
     return project_with_reports(sequences, body, config, device, checkpoint_dir, budget)[0]
+
+
+def _run(inputs: list[StageInput]) -> list[Sequence]:
+    """The stage's run (``stages.base.Stage``, batching): the sequences so far, projected together."""
+    import hashlib
+
+    cfg = inputs[0].config
+    # an interrupted training resumes here: one directory per batch of sequences
+    batch = hashlib.sha256("\0".join(i.key for i in inputs).encode()).hexdigest()
+    return project([i.load(SEQUENCE) for i in inputs], inputs[0].body, cfg, device=cfg.sim.device,
+                   checkpoint_dir=inputs[0].work_dir / "physics-checkpoints" / batch)
+
+
+STAGE = Stage("physics", Sequence, _run, needs=(SEQUENCE,), config=PhysicsConfig, gives_sequence=True, batch=True)
+"""tau_phys: the sequence projected through physics, ``physics.batch_size`` sequences per task."""
