@@ -298,6 +298,7 @@ def _cmd_human(args) -> int:
     from hahoi_batch.perception.models import ModelsMissing
     from hahoi_batch.stages.human import HumanConfig, reconstruct_human
     from hahoi_batch.stages.ingest import InputError, read_sidecar, sidecar_intrinsics
+    from hahoi_batch.stages.sidecar import precomputed_inputs
 
     video = Path(args.video)
     if not video.is_file():
@@ -310,17 +311,16 @@ def _cmd_human(args) -> int:
         except InputError as e:
             raise UsageError(str(e)) from e
     intrinsics = args.intrinsics or sidecar_intrinsics(doc)
-    keypoints = args.keypoints or doc.get("precomputed", {}).get("keypoints")
-    hands = args.hands or doc.get("precomputed", {}).get("mano")
-    params = args.smplx_params or doc.get("precomputed", {}).get("smplx_params")
+    given = {"keypoints_file": args.keypoints, "hands_file": args.hands, "params_file": args.smplx_params}
+    inputs = {**precomputed_inputs(doc, "human"), **{k: v for k, v in given.items() if v}}  # the options win
     config = HumanConfig()
     if args.no_hands:
         config = config.model_copy(update={"keypoints": config.keypoints.model_copy(update={"hands": False})})
     out = Path(args.out) if args.out else Path(video.stem + ".human.npz")
     log = (lambda line: print(line, file=sys.stderr)) if args.verbose else None
     try:
-        result = reconstruct_human(video, _body(args.body_model, args.body_model_dir, args.body_gender), config, intrinsics=intrinsics, keypoints_file=keypoints,
-                                   hands_file=hands, params_file=params, log=log)
+        result = reconstruct_human(video, _body(args.body_model, args.body_model_dir, args.body_gender), config, intrinsics=intrinsics,
+                                   log=log, **inputs)
     except ModelsMissing as e:
         raise UsageError(str(e)) from e
     npz.save(out, result)
@@ -340,6 +340,7 @@ def _cmd_object(args) -> int:
     from hahoi_batch.stages.human import HumanConfig, HumanResult, reconstruct_human
     from hahoi_batch.stages.ingest import InputError, read_sidecar, sidecar_intrinsics
     from hahoi_batch.stages.object import ObjectConfig, reconstruct_object
+    from hahoi_batch.stages.sidecar import precomputed_inputs
 
     video = Path(args.video)
     if not video.is_file():
@@ -354,8 +355,7 @@ def _cmd_object(args) -> int:
             human = npz.load(args.human, HumanResult)
         else:
             human = reconstruct_human(video, body, HumanConfig(), intrinsics=sidecar_intrinsics(doc),
-                                      keypoints_file=doc.get("precomputed", {}).get("keypoints"),
-                                      hands_file=doc.get("precomputed", {}).get("mano"))
+                                      **precomputed_inputs(doc, "human"))
         if args.prompt_box:
             doc["prompt"] = {"frame": args.prompt_frame, "box": args.prompt_box}
         log = (lambda line: print(line, file=sys.stderr)) if args.verbose else None
