@@ -27,8 +27,18 @@ import pyarrow.parquet as pq
 from hahoi_batch import schema
 from hahoi_batch.atomic import sha256_file
 from hahoi_batch.export import arrow
-from hahoi_batch.layout import SHARD_RE, STAGING_PREFIX
-from hahoi_batch.structures import TRACKER_MODES, TRAJECTORY_KINDS
+from hahoi_batch.layout import (
+    DATASET_JSON,
+    FRAMES_PARQUET,
+    MANIFEST_JSON,
+    SEQUENCES_PARQUET,
+    SHARD_RE,
+    SHARDS_DIR,
+    STAGING_PREFIX,
+    TRAJECTORY_KINDS,
+    Manifest,
+)
+from hahoi_batch.structures import TRACKER_MODES
 
 QUAT_TOL = 1e-3
 TIME_TOL = 1e-6
@@ -89,13 +99,13 @@ def validate(path: str | Path) -> Report:
     report = Report(str(path))
     if not path.exists():
         report.add(str(path), "", "does not exist")
-    elif (path / "dataset.json").exists() or (path / "shards").is_dir():
+    elif (path / DATASET_JSON).exists() or (path / SHARDS_DIR).is_dir():
         _validate_dataset(path, report)
     elif path.is_dir():
         body = None
-        parent_meta = path.parent.parent / "dataset.json"
-        if path.parent.name == "shards" and parent_meta.is_file():
-            body = _load_json(parent_meta, report, "dataset.json")
+        parent_meta = path.parent.parent / DATASET_JSON
+        if path.parent.name == SHARDS_DIR and parent_meta.is_file():
+            body = _load_json(parent_meta, report, DATASET_JSON)
             body = body.get("body_model") if isinstance(body, dict) else None
         _validate_shard(path, path.name, body, report)
     else:
@@ -126,51 +136,53 @@ def _check_version(doc: dict, name: str, report: Report) -> tuple[int, int, int]
 
 
 def _validate_dataset(root: Path, report: Report) -> None:
-    meta = _load_json(root / "dataset.json", report, "dataset.json")
+    # dataset.json is walked as parsed JSON, not as a layout.DatasetInfo: a document that breaks
+    # its schema is reported, and its shards are still checked against what it does say.
+    meta = _load_json(root / DATASET_JSON, report, DATASET_JSON)
     body = None
     listed: dict[str, dict] = {}
     if isinstance(meta, dict):
-        if _check_version(meta, "dataset.json", report) is None:
+        if _check_version(meta, DATASET_JSON, report) is None:
             return
         for err in schema.json_errors("dataset", meta):
-            report.add("dataset.json", "", err)
+            report.add(DATASET_JSON, "", err)
         body = meta.get("body_model") if isinstance(meta.get("body_model"), dict) else None
         listed = {s.get("name"): s for s in meta.get("shards", []) if isinstance(s, dict)}
-    shards_dir = root / "shards"
+    shards_dir = root / SHARDS_DIR
     on_disk = sorted(d.name for d in shards_dir.iterdir() if d.is_dir()) if shards_dir.is_dir() else []
     for name in on_disk:
         if name.startswith(STAGING_PREFIX):
             continue  # a shard being written; not part of the dataset yet
         if not SHARD_RE.match(name):
-            report.add(f"shards/{name}", "", "unexpected directory (shards are named shard-NNNNN)")
+            report.add(f"{SHARDS_DIR}/{name}", "", "unexpected directory (shards are named shard-NNNNN)")
             continue
         if name not in listed and meta is not None:
-            report.add(f"shards/{name}", "", "not listed in dataset.json")
+            report.add(f"{SHARDS_DIR}/{name}", "", f"not listed in {DATASET_JSON}")
     for name, entry in listed.items():
         d = shards_dir / str(name)
         if not d.is_dir():
-            report.add("dataset.json", f"shards[{name}]", f"shard directory shards/{name} is missing")
+            report.add(DATASET_JSON, f"shards[{name}]", f"shard directory {SHARDS_DIR}/{name} is missing")
             continue
-        manifest_path = d / "manifest.json"
+        manifest_path = d / MANIFEST_JSON
         if manifest_path.is_file():
             digest = hashlib.sha256(manifest_path.read_bytes()).hexdigest()
             if digest != entry.get("manifest_sha256"):
-                report.add("dataset.json", f"shards[{name}].manifest_sha256", f"expected {entry.get('manifest_sha256')}, found {digest}")
-        counts = _validate_shard(d, f"shards/{name}", body, report)
+                report.add(DATASET_JSON, f"shards[{name}].manifest_sha256", f"expected {entry.get('manifest_sha256')}, found {digest}")
+        counts = _validate_shard(d, f"{SHARDS_DIR}/{name}", body, report)
         if counts is not None:
             for key in ("sequences", "frames"):
                 if counts[key] != entry.get(key):
-                    report.add("dataset.json", f"shards[{name}].{key}", f"expected {counts[key]} (from the shard), found {entry.get(key)}")
+                    report.add(DATASET_JSON, f"shards[{name}].{key}", f"expected {counts[key]} (from the shard), found {entry.get(key)}")
     for name in on_disk:
         if SHARD_RE.match(name) and name not in listed:
-            _validate_shard(shards_dir / name, f"shards/{name}", body, report)
+            _validate_shard(shards_dir / name, f"{SHARDS_DIR}/{name}", body, report)
     if isinstance(meta, dict) and isinstance(meta.get("counts"), dict):
         for key in ("sequences", "frames"):
             total = sum(int(s.get(key, 0) or 0) for s in listed.values())
             if meta["counts"].get(key) != total:
-                report.add("dataset.json", f"counts.{key}", f"expected {total} (sum over shards), found {meta['counts'].get(key)}")
+                report.add(DATASET_JSON, f"counts.{key}", f"expected {total} (sum over shards), found {meta['counts'].get(key)}")
         if meta["counts"].get("shards") != len(listed):
-            report.add("dataset.json", "counts.shards", f"expected {len(listed)}, found {meta['counts'].get('shards')}")
+            report.add(DATASET_JSON, "counts.shards", f"expected {len(listed)}, found {meta['counts'].get('shards')}")
 
 
 # --- shard ---------------------------------------------------------------------------------
@@ -184,26 +196,27 @@ def _safe_relpath(rel: str) -> bool:
 def _validate_shard(d: Path, label: str, body: dict | None, report: Report) -> dict | None:
     """Validate one shard; returns its (sequences, frames) counts when readable."""
     report.checked["shards"] += 1
-    mname = f"{label}/manifest.json"
-    if not (d / "manifest.json").is_file():
+    mname = f"{label}/{MANIFEST_JSON}"
+    if not (d / MANIFEST_JSON).is_file():
         report.add(mname, "", "missing: the shard is incomplete (a shard becomes valid only once its manifest is written)")
         return None
-    manifest = _load_json(d / "manifest.json", report, mname)
-    if not isinstance(manifest, dict):
+    doc = _load_json(d / MANIFEST_JSON, report, mname)
+    if not isinstance(doc, dict):
         return None
-    version = _check_version(manifest, mname, report)
+    version = _check_version(doc, mname, report)
     if version is None:
         return None
-    errors = schema.json_errors("manifest", manifest)
+    errors = schema.json_errors("manifest", doc)
     for err in errors:
         report.add(mname, "", err)
     if errors:
         return None
+    manifest = Manifest.from_json(doc)
 
     # files: safe paths, present, sizes and hashes, nothing unlisted
     listed = set()
-    for i, entry in enumerate(manifest["files"]):
-        rel = entry["path"]
+    for i, entry in enumerate(manifest.files):
+        rel = entry.path
         if not _safe_relpath(rel) or not (d / rel).resolve().is_relative_to(d.resolve()):
             report.add(mname, f"files[{i}].path", f"{rel!r} escapes the shard directory (paths must be relative, without '..')")
             continue
@@ -214,15 +227,15 @@ def _validate_shard(d: Path, label: str, body: dict | None, report: Report) -> d
             continue
         digest, size = sha256_file(f)
         report.checked["files"] += 1
-        if size != entry["size"]:
-            report.add(f"{label}/{rel}", "size", f"expected {entry['size']} bytes (manifest), found {size}")
-        if digest != entry["sha256"]:
-            report.add(f"{label}/{rel}", "sha256", f"expected {entry['sha256']} (manifest), found {digest}")
+        if size != entry.size:
+            report.add(f"{label}/{rel}", "size", f"expected {entry.size} bytes (manifest), found {size}")
+        if digest != entry.sha256:
+            report.add(f"{label}/{rel}", "sha256", f"expected {entry.sha256} (manifest), found {digest}")
     for f in sorted(p for p in d.rglob("*") if p.is_file()):
         rel = f.relative_to(d).as_posix()
-        if rel != "manifest.json" and rel not in listed:
-            report.add(f"{label}/{rel}", "", "not listed in manifest.json")
-    for required in ("frames.parquet", "sequences.parquet"):
+        if rel != MANIFEST_JSON and rel not in listed:
+            report.add(f"{label}/{rel}", "", f"not listed in {MANIFEST_JSON}")
+    for required in (FRAMES_PARQUET, SEQUENCES_PARQUET):
         if required not in listed:
             report.add(mname, "files", f"{required} is not listed")
 
@@ -234,8 +247,9 @@ def _validate_shard(d: Path, label: str, body: dict | None, report: Report) -> d
 
 
 def _open_table(path: Path, name: str, label: str, version, report: Report):
-    """Open a Parquet file and compare its schema with the contract; None when unreadable."""
-    fname = f"{label}/{name}.parquet"
+    """Open a shard's table ``name`` (``frames`` / ``sequences``) at ``path`` and compare its schema
+    with the contract; None when unreadable."""
+    fname = f"{label}/{path.name}"
     try:
         pf = pq.ParquetFile(path)
         found = pf.schema_arrow
@@ -272,10 +286,10 @@ def _open_table(path: Path, name: str, label: str, version, report: Report):
     return pf if ok else None
 
 
-def _validate_sequences(d: Path, label: str, manifest: dict, version, body: dict | None, report: Report):
+def _validate_sequences(d: Path, label: str, manifest: Manifest, version, body: dict | None, report: Report):
     """Check sequences.parquet; returns {sequence_id: row} or None."""
-    fname = f"{label}/sequences.parquet"
-    pf = _open_table(d / "sequences.parquet", "sequences", label, version, report)
+    fname = f"{label}/{SEQUENCES_PARQUET}"
+    pf = _open_table(d / SEQUENCES_PARQUET, "sequences", label, version, report)
     if pf is None:
         return None
     try:
@@ -287,10 +301,10 @@ def _validate_sequences(d: Path, label: str, manifest: dict, version, body: dict
     ids = [r["sequence_id"] for r in rows]
     if ids != sorted(ids):
         report.add(fname, "sequence_id", "rows are not sorted by sequence_id")
-    if ids != manifest["sequence_ids"]:
-        report.add(fname, "sequence_id", f"expected the manifest's {len(manifest['sequence_ids'])} ids, found {len(ids)} ({sorted(set(ids) ^ set(manifest['sequence_ids']))[:5]} differ)")
-    if len(rows) != manifest["rows"]["sequences"]:
-        report.add(fname, "", f"expected {manifest['rows']['sequences']} rows (manifest), found {len(rows)}")
+    if tuple(ids) != manifest.sequence_ids:
+        report.add(fname, "sequence_id", f"expected the manifest's {len(manifest.sequence_ids)} ids, found {len(ids)} ({sorted(set(ids) ^ set(manifest.sequence_ids))[:5]} differ)")
+    if len(rows) != manifest.rows.sequences:
+        report.add(fname, "", f"expected {manifest.rows.sequences} rows (manifest), found {len(rows)}")
     for i, r in enumerate(rows):
         sid = r["sequence_id"]
         where = f"row {i} ({sid})"
@@ -320,15 +334,15 @@ def _validate_sequences(d: Path, label: str, manifest: dict, version, body: dict
     return seqs
 
 
-def _validate_frames(d: Path, label: str, manifest: dict, version, body: dict | None, seqs: dict, report: Report):
+def _validate_frames(d: Path, label: str, manifest: Manifest, version, body: dict | None, seqs: dict, report: Report):
     """Stream frames.parquet; returns its row count or None."""
-    fname = f"{label}/frames.parquet"
-    pf = _open_table(d / "frames.parquet", "frames", label, version, report)
+    fname = f"{label}/{FRAMES_PARQUET}"
+    pf = _open_table(d / FRAMES_PARQUET, "frames", label, version, report)
     if pf is None:
         return None
     n_total = pf.metadata.num_rows
-    if n_total != manifest["rows"]["frames"]:
-        report.add(fname, "", f"expected {manifest['rows']['frames']} rows (manifest), found {n_total}")
+    if n_total != manifest.rows.frames:
+        report.add(fname, "", f"expected {manifest.rows.frames} rows (manifest), found {n_total}")
     joints = len(body["joint_names"]) if body else None
     parts = len(body["contact_parts"]) if body else None
     fps_of = {sid: r["fps"] for sid, r in seqs.items()}
@@ -439,7 +453,7 @@ def _check_frame_batch(t, row0, fname, prev, seen_keys, counts, fps_of, seqs, jo
 def _validate_sequence_files(d: Path, label: str, seqs: dict, listed: set, body: dict | None, report: Report) -> None:
     from hahoi_batch.export import mcap, usd
 
-    fname = f"{label}/sequences.parquet"
+    fname = f"{label}/{SEQUENCES_PARQUET}"
     for i, (sid, r) in enumerate(seqs.items()):
         for col in ("scene", "trajectory", "object_mesh"):
             rel = r[col]
