@@ -41,15 +41,6 @@ class DatasetError(RuntimeError):
     """A dataset root that cannot be written or read as asked."""
 
 
-def read_manifest(shard_dir: Path) -> dict | None:
-    """The shard's manifest as a dict if it is valid (see ``layout.read_manifest``), else None.
-
-    Only for runner/driver.py, which imports it (and ``shard_name``) from here; delete it once the
-    driver calls ``layout.read_manifest`` and reads the typed Manifest."""
-    manifest = layout.read_manifest(shard_dir)
-    return None if manifest is None else manifest.to_json()
-
-
 def _fsync_dir(path: Path) -> None:
     with contextlib.suppress(OSError):
         fd = os.open(path, os.O_RDONLY)

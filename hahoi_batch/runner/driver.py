@@ -19,10 +19,10 @@ import sys
 import time
 from pathlib import Path
 
-from hahoi_batch import __version__, atomic
+from hahoi_batch import __version__, atomic, layout
 from hahoi_batch.config import Job
 from hahoi_batch.corpus import CorpusItem, enumerate_corpus
-from hahoi_batch.export.shard import DatasetWriter, ShardWriter, read_manifest, shard_name
+from hahoi_batch.export.shard import DatasetWriter, ShardWriter
 from hahoi_batch.runner import pipeline
 from hahoi_batch.runner.progress import Progress
 from hahoi_batch.runner.record import SequenceRecord
@@ -44,9 +44,9 @@ def write_shard(job: Job, index: int, records: list[SequenceRecord]) -> dict:
     body = pipeline.body_model(job.body_model)
     root = Path(job.output)
     ids = sorted(r.sequence_id for r in records)
-    existing = read_manifest(root / "shards" / shard_name(index))
-    if existing is not None and existing["sequence_ids"] == ids:
-        return {"index": index, "sequences": len(ids), "frames": existing["rows"]["frames"], "reused": True}
+    existing = layout.read_manifest(layout.shard_dir(root, layout.shard_name(index)))
+    if existing is not None and list(existing.sequence_ids) == ids:
+        return {"index": index, "sequences": len(ids), "frames": existing.rows.frames, "reused": True}
     t0 = time.perf_counter()
     writer = ShardWriter(root, index, body)
     try:
@@ -135,7 +135,7 @@ def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Sta
     todo: list[tuple[int, CorpusItem]] = []
     skipped_shards = 0
     for index, members in sorted(shards.items()):
-        manifest = read_manifest(root / "shards" / shard_name(index))
+        manifest = layout.read_manifest(layout.shard_dir(root, layout.shard_name(index)))
         if manifest is not None:
             skipped_shards += 1
             for item in members:
@@ -237,7 +237,7 @@ def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Sta
         "finished_at": _now(),
         "wall_seconds": round(wall, 3),
         "output": str(root.resolve()),
-        "dataset": str((root / "dataset.json").resolve()),
+        "dataset": str((root / layout.DATASET_JSON).resolve()),
         "work_dir": str(job.work_path.resolve()),
         "counts": {"total": len(items), "ok": tally.status["ok"], "failed": tally.status["failed"],
                    "from_previous_run": tally.status["from_previous_run"]},
