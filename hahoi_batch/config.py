@@ -19,13 +19,12 @@ from pydantic import BaseModel, Field, ValidationError, field_validator, model_v
 from hahoi_batch.configbase import Resources, StageConfig, Strict  # noqa: F401 (re-exported)
 from hahoi_batch.corpus import Corpus, output_inside_corpus
 from hahoi_batch.export.config import ExportConfig
+from hahoi_batch.layout import SEQUENCE_ID_PATTERN
 from hahoi_batch.stages.human_config import HumanConfig
 from hahoi_batch.stages.ingest_config import IngestConfig
 from hahoi_batch.stages.object_config import ObjectConfig
 from hahoi_batch.stages.physics.config import PhysicsConfig
 from hahoi_batch.stages.synth_config import SynthConfig
-
-SEQUENCE_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
 
 
 class JobFileError(ValueError):

@@ -21,6 +21,7 @@ from typing import Literal
 
 from pydantic import Field
 
+from hahoi_batch import layout
 from hahoi_batch.configbase import Strict
 
 SAFE_ID = re.compile(r"[^A-Za-z0-9._-]+")
@@ -236,7 +237,7 @@ def enumerate_corpus(corpus: Corpus) -> list[CorpusItem]:
         if sidecar and not _is_remote(sidecar):
             try:  # an explicit id wins; a malformed sidecar is the ingest stage's error to report
                 explicit = json.loads(Path(sidecar).read_text(encoding="utf-8")).get("sequence_id")
-                if isinstance(explicit, str) and re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}", explicit):
+                if isinstance(explicit, str) and layout.is_sequence_id(explicit):
                     sid = explicit
             except (OSError, ValueError, AttributeError):
                 pass

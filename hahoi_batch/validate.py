@@ -131,7 +131,7 @@ def _check_version(doc: dict, name: str, report: Report) -> tuple[int, int, int]
     try:
         return schema.check_version(doc.get("schema_version", ""), name)
     except schema.SchemaVersionError as e:
-        report.add(name, "schema_version", str(e).split(": ", 1)[1])
+        report.add(name, "schema_version", str(e).split(": ", 1)[-1])  # the message without its file name
         return None
 
 

@@ -112,6 +112,18 @@ def test_dataset_json_names_version_and_refuses_other_major(dataset_copy):
     assert len(lines) == 1 and "schema version 2.0.0 is not supported" in lines[0]
 
 
+@pytest.mark.parametrize("version", [None, "one", 7])
+def test_a_missing_or_malformed_schema_version_is_reported_not_a_crash(dataset_copy, version):
+    meta = json.loads((dataset_copy / "dataset.json").read_text())
+    if version is None:
+        del meta["schema_version"]
+    else:
+        meta["schema_version"] = version
+    (dataset_copy / "dataset.json").write_text(json.dumps(meta))
+    lines = validate(dataset_copy).lines()
+    assert lines and any("schema version" in line and "dataset.json" in line for line in lines), lines
+
+
 def _rewrite_frames(shard: Path, fn):
     """Rewrite frames.parquet through ``fn(table) -> table`` and fix the manifest's hash, so the
     validator has to find the problem in the data itself."""
