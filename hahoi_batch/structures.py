@@ -146,7 +146,10 @@ class Simulation:
     and substeps: one PD target per control step, held for ``substeps`` physics steps of
     ``1 / (control_fps * substeps)`` s; initial_state: (nstate,) float64 ``mjSTATE_FULLPHYSICS``
     state at the first frame; controls: (Tc - 1, D) PD targets [rad] of the D hinges (actuator
-    order), empty when not recorded; settings: the simulation settings as plain values.
+    order), empty when not recorded; qpos: (Tc, nq) MuJoCo ``qpos`` the engine computed at every
+    control step, stored where MuJoCo's C engine would not replay it bit for bit (MuJoCo Warp
+    worlds); empty: ``dataset.replay`` reproduces it; settings: the simulation settings as plain
+    values.
     """
 
     status: str
@@ -160,6 +163,7 @@ class Simulation:
     substeps: int = 1
     initial_state: np.ndarray = field(default_factory=lambda: np.zeros(0))
     controls: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    qpos: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     settings: dict = field(default_factory=dict)
 
     @property

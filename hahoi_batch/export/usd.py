@@ -331,15 +331,16 @@ def _write_humanoid(stage, names, parents, joints, quats) -> None:
 
 
 def _write_simulated_humanoid(stage, sim, T: int, fps: float) -> None:
-    """The humanoid that was simulated (``usd_humanoid``), its links posed by re-simulating the
-    stored PD targets (``dataset.replay``) and resampled from the control rate to T frames at
-    ``fps``."""
+    """The humanoid that was simulated (``usd_humanoid``), its links posed by the stored engine
+    trajectory or else by re-simulating the stored PD targets (``dataset.replay``), resampled from
+    the control rate to T frames at ``fps``."""
     from hahoi_batch.dataset import replay
     from hahoi_batch.export import usd_humanoid
 
     model = sim.mj_model()
     bodies = usd_humanoid.humanoid_bodies(model)
-    pos, quat = usd_humanoid.body_poses(model, replay(sim), bodies)  # (Tc, B, 3), (Tc, B, 4)
+    qpos = sim.qpos if sim.qpos.size else replay(sim)
+    pos, quat = usd_humanoid.body_poses(model, qpos, bodies)  # (Tc, B, 3), (Tc, B, 4)
     t_src = np.arange(len(pos)) / float(sim.control_fps)
     t_dst = np.arange(T) / fps
     pos, quat = resample_linear(t_src, pos, t_dst), resample_quat(t_src, quat, t_dst)

@@ -129,6 +129,18 @@ def reset_data(world: MjcWorld, reference, frame: int = 0):
     return d
 
 
+def initial_state(world: MjcWorld, reference) -> np.ndarray:
+    """(nstate,) float64 ``mjSTATE_FULLPHYSICS`` state of ``reference`` at its first frame: where
+    a replay of the stored controls starts (``structures.Simulation.initial_state``)."""
+    import mujoco
+
+    d = reset_data(world, reference, 0)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    x = np.empty(mujoco.mj_stateSize(world.model, spec))
+    mujoco.mj_getState(world.model, d, x, spec)
+    return x
+
+
 def first_frame_problem(world: MjcWorld, reference, config: PhysicsConfig) -> str | None:
     """Why ``reference`` (an ``env.Reference``) cannot start a simulation, or None: its first
     frame has the root below ``termination.min_root_height``, links the humanoid's pose puts more

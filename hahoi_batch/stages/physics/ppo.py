@@ -178,7 +178,8 @@ class Rollout:
     qpos (T, S, 7 + D), object_pose (T, S, 7) position + xyzw, hand_contact (T, S, 2) {0, 1},
     link_pos (T, S, B, 3) [m], body_error / object_error / root_height (T, S) [m], reward (T, S)
     (0 at frame 0), penetration (T, S) deepest humanoid-object penetration [m] (0 when
-    ``with_penetration`` was off), length (S,), terminated_at (S,), success (S,) bool.
+    ``with_penetration`` was off), length (S,), terminated_at (S,), success (S,) bool; controls
+    (T - 1, S, D) the PD targets [rad] applied from frame t to t + 1 (empty when not recorded).
     """
 
     qpos: np.ndarray
@@ -193,6 +194,7 @@ class Rollout:
     length: np.ndarray
     terminated_at: np.ndarray
     success: np.ndarray
+    controls: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0), np.float32))
 
 
 # --- trainer -------------------------------------------------------------------------------------------
@@ -504,9 +506,11 @@ class PPOTrainer:
         record(zeros, env.terminated())
         if with_penetration:
             penetration[0] = env.human_object_penetration()[rec.cpu().numpy()]
+        controls = []
         for t in range(1, T):
             action = torch.zeros(N, self.action_dim, device=self.device) if pd_replay else self.act(obs)
             obs, reward, terminated, _ = env.step(action)
+            controls.append(env.target_q[rec].clone())  # what the PD drives held from t - 1 to t
             record(reward, terminated)
             if with_penetration:
                 penetration[t] = env.human_object_penetration()[rec.cpu().numpy()]
@@ -521,6 +525,7 @@ class PPOTrainer:
             length=length,
             terminated_at=terminated_at,
             success=terminated_at < 0,
+            controls=torch.stack(controls).cpu().numpy().astype(np.float32) if controls else np.zeros((0, S, self.action_dim), np.float32),
         )
 
     # --- checkpoints -------------------------------------------------------------------------------

@@ -418,11 +418,30 @@ def _project_ppo(sequences, body, config, device, checkpoint_dir, budget) -> tup
             rollout_seconds=roll_s,
             worlds=env.num_envs,
         )
-        sim = Simulation(status="success" if report["physics_success"] else "failed", reason=None, controller="ppo",
-                         engine="newton", control_fps=config.sim.control_fps, substeps=config.sim.substeps,
-                         mjcf=problem.spec.mjcf, settings=_settings(config))
+        sim = _ppo_simulation(problem, config, roll, s, report)
         out[i], reports[i] = _finish(sequences[i], problem, roll, s, body, config, sim, report)
     return out, reports
+
+
+def _ppo_simulation(problem: Problem, config: PhysicsConfig, roll: Rollout, s: int, report: dict) -> Simulation:
+    """The replay record of rollout column ``s``: the same one-world model compiled for MuJoCo's C
+    engine, the reference's first state and the PD targets the policy applied. The C engine
+    replays what MuJoCo Warp simulated up to the engines' numerical differences."""
+    import mujoco
+
+    from hahoi_batch.stages.physics.mjc import MjcWorld, initial_state
+
+    world = MjcWorld.build(problem.spec, problem.mesh, config)
+    L = int(roll.length[s])
+    D = problem.spec.num_dofs
+    qpos = np.stack([world.to_mj(q, np.zeros(6 + D), pose, np.zeros(6))[0]
+                     for q, pose in zip(roll.qpos[:L, s].astype(np.float64), roll.object_pose[:L, s].astype(np.float64))])
+    return Simulation(
+        status="success" if report["physics_success"] else "failed", reason=None, controller="ppo", engine="newton",
+        mujoco_version=mujoco.__version__, model_mjb=Simulation.mjb_of(world.model), mjcf=problem.spec.mjcf,
+        control_fps=config.sim.control_fps, substeps=config.sim.substeps, initial_state=initial_state(world, problem.reference),
+        controls=np.asarray(roll.controls[: L - 1, s], np.float32), qpos=qpos, settings=_settings(config),
+    )
 
 
 def project(

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hahoi_batch.dataset import replay
 from hahoi_batch.export.shard import DatasetWriter
 from hahoi_batch.stages.physics.config import PhysicsConfig
 from hahoi_batch.stages.physics.ppo import Budget
@@ -187,6 +188,17 @@ def test_ppo_path_trains_a_batch_of_sequences(anny):
         assert res.sequence_id == seq.sequence_id
         assert res.simulation.controller == "ppo" and res.simulation.engine == "newton"
         assert res.sim_ready == rep["physics_success"] and ("physics" in res.trajectories) == rep["physics_success"]
+        # the replay record: the same world for MuJoCo's C engine, the first state, the policy's PD targets
+        sim = res.simulation
+        assert sim.model_mjb.size and sim.controls.shape == (rep["control_frames"] - 1, sim.mj_model().nu)
+        assert sim.qpos.shape == (rep["control_frames"], sim.mj_model().nq)  # what MuJoCo Warp simulated
+        qpos = replay(sim)
+        kin = seq.trajectories["kinematic"]
+        np.testing.assert_allclose(qpos[0, :3], kin.body.root_pos[0], atol=1e-4)
+        np.testing.assert_allclose(sim.qpos[0], qpos[0], atol=1e-5)
+        # the C engine replays the same controls from the same state close to MuJoCo Warp's
+        # trajectory over the first steps (contact makes longer horizons chaotic)
+        np.testing.assert_allclose(qpos[:4, :3], sim.qpos[:4, :3], atol=0.01)
     assert [r["control_frames"] for r in reps] == [12, 16]
 
 
