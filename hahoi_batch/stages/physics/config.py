@@ -167,6 +167,7 @@ class MPCConfig(Strict):
     rewind_frames: int = Field(15, ge=1, description="How far back [control steps] a rewind goes.")
     rewind_body_error: float = Field(0.12, gt=0, description="Rewind (while rewinds are left) when the mean body position error exceeds this [m].")
     rewind_object_error: float = Field(0.12, gt=0, description="Rewind (while rewinds are left) when the object position error exceeds this [m].")
+    rewind_drift_tries: int = Field(3, ge=0, description="Drift rewinds (past the rewind errors, not failed) per rewind_frames-long stretch of the sequence; then that stretch's drift is accepted, so the rewinds left serve failures (a drift that returns however the stretch is planned comes from the reference).")
     threads: int = Field(2, ge=1, description="Threads of ``mujoco.rollout`` (match the task's CPUs).")
     seed: int = Field(0, ge=0, description="Seed of the perturbations.")
 

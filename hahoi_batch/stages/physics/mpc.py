@@ -200,6 +200,7 @@ def track(world: MjcWorld, reference: Reference, nominal: np.ndarray, config: Ph
     saved = [(np.empty(mujoco.mj_stateSize(m, exact)), plan.copy())]
     mujoco.mj_getState(m, d, saved[0][0], exact)
     rewinds = 0
+    drift_tries: dict[int, int] = {}  # rewind_frames-long stretch -> drift rewinds there
     with mujoco.rollout.Rollout(nthread=c.threads) as roller:
         t = 0
         while t < T - 1 and terminated_at < 0:
@@ -243,15 +244,23 @@ def track(world: MjcWorld, reference: Reference, nominal: np.ndarray, config: Ph
             x = np.empty_like(saved[0][0])
             mujoco.mj_getState(m, d, x, exact)
             saved.append((x, plan.copy()))
-            drifting = o["body_error"] > c.rewind_body_error or o["object_error"] > c.rewind_object_error
-            if (observer.failed(o) or drifting) and rewinds < c.rewinds:
+            failed = observer.failed(o)
+            stretch = t // c.rewind_frames
+            # a drift that comes back however the stretch is planned is the reference's (one the
+            # simulation cannot follow closer): after rewind_drift_tries it is accepted, so the
+            # rewinds left serve failures
+            drifting = (o["body_error"] > c.rewind_body_error or o["object_error"] > c.rewind_object_error) \
+                and drift_tries.get(stretch, 0) < c.rewind_drift_tries
+            if (failed or drifting) and rewinds < c.rewinds:
                 # go back and plan that stretch again with new samples (the rng has moved on)
                 rewinds += 1
+                if not failed:
+                    drift_tries[stretch] = drift_tries.get(stretch, 0) + 1
                 t = max(0, t - c.rewind_frames)
                 del obs[t + 1 :], controls[t:], saved[t + 1 :]
                 mujoco.mj_setState(m, d, saved[t][0], exact)  # mj_step needs nothing else
                 plan = saved[t][1].copy()
-            elif observer.failed(o):
+            elif failed:
                 terminated_at = t
             if progress is not None:
                 progress(t, T)

@@ -123,3 +123,16 @@ def test_rewinds_keep_one_replayable_simulation(lift):
     again = replay(world, ref, tracked.initial_state, tracked.controls, config)
     np.testing.assert_array_equal(again.link_pos, tracked.link_pos)  # bit-identical
     np.testing.assert_array_equal(again.object_pose, tracked.object_pose)
+
+
+def test_a_drift_that_comes_back_is_accepted_after_its_tries(lift):
+    """Drift rewinds are limited per stretch (``rewind_drift_tries``): with a threshold every frame
+    exceeds and plenty of rewinds, the controller goes back at most that often per stretch, then
+    goes on, and reaches the end."""
+    _, problem, world = lift
+    ref = problem.reference
+    ff = feed_forward(world, ref, CFG.sim.control_fps, CFG.feedforward)
+    mpc = CFG.mpc.model_copy(update={"rewinds": 100, "rewind_frames": 4, "rewind_body_error": 1e-6, "rewind_drift_tries": 1})
+    tracked = track(world, ref, ff.target, CFG.model_copy(update={"mpc": mpc}))
+    stretches = (ref.num_frames - 1) // 4 + 1
+    assert 0 < tracked.rewinds <= stretches and tracked.terminated_at == -1 and tracked.length == ref.num_frames
