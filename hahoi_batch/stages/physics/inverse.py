@@ -91,11 +91,13 @@ def feed_forward(world: MjcWorld, reference: Reference, fps: float, config: Feed
         need = d_inv.qfrc_inverse.copy()  # (nv,) generalised force the motion needs
         mujoco.mj_fwdPosition(m, d)  # kinematics and contacts at the reference pose
         cols, hand_of = [], []
+        on_ground = False  # the object rests on the floor: pushed or about to be lifted, not held
         for c in d.contact[: d.ncon]:
             if c.dist > contact_margin:
                 continue
             b1, b2 = int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])
             side = -1
+            on_ground |= {b1, b2} == {0, world.object_body}
             if world.object_body in (b1, b2):
                 other = b2 if b1 == world.object_body else b1
                 side = 0 if other in hand_bodies[0] else 1 if other in hand_bodies[1] else -1
@@ -118,7 +120,7 @@ def feed_forward(world: MjcWorld, reference: Reference, fps: float, config: Feed
             k = A.shape[1]
             hand = np.repeat(np.asarray(hand_of), 4)
             beta_min = np.zeros(k)
-            if (hand >= 0).any() and reference.hand_contact[t].max() > 0.5:
+            if (hand >= 0).any() and reference.hand_contact[t].max() > 0.5 and not on_ground:
                 for s in (0, 1):
                     on = hand == s
                     if on.any():
