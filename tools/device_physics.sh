@@ -40,12 +40,13 @@ timeout "${BENCH_TIMEOUT:-540}" python3 tools/bench.py physics --problems .relay
     --worlds ${WORLDS:-512 4096 16384} --train-seconds "${TRAIN_SECONDS:-130}" --train-sequences "${TRAIN_SEQUENCES:-2}" 2>&1 \
     | grep -v -e '^Module ' -e 'linesearch iterations' -e 'To disable the print warning' | tee "${OUT:-/tmp}/physics_bench.log"
 # The reference figure on the same card: MuJoCo Warp's own humanoid benchmark (its test model, no
-# Newton), world physics steps per second at the same world counts (RAW=0 skips it).
+# Newton), world physics steps per second at the same world counts (RAW=0 skips it); a world whose
+# line search overflows goes on (its default aborts the whole run on the first such world).
 if [[ "${RAW:-1}" == 1 ]]; then
   xml=$(python3 -c "import mujoco_warp, os; print(os.path.join(os.path.dirname(mujoco_warp.__file__), 'test_data/humanoid/humanoid.xml'))")
   for n in ${WORLDS:-512 4096 16384}; do
     echo "raw mujoco_warp humanoid, nworld $n"
-    timeout 120 python3 -m mujoco_warp.testspeed "$xml" --nworld "$n" --nstep "${RAW_STEPS:-500}" --format short 2>&1 \
+    timeout 120 python3 -m mujoco_warp.testspeed "$xml" --nworld "$n" --nstep "${RAW_STEPS:-500}" --overflow_behavior continue --format short 2>&1 \
       | grep -v -e '^Module ' | tail -4 | tee -a "${OUT:-/tmp}/physics_bench.log"
   done
 fi
