@@ -142,7 +142,7 @@ class FeedForwardConfig(Strict):
     contact_margin: float = Field(0.03, ge=0, le=0.05, description="Geoms closer than this [m] in the reference may carry contact force: covers the gap between the body mesh's hands, which the reference puts on the object, and the fitted hand boxes that are simulated (1-2 cm on the synthetic pushes).")
     friction: float = Field(0.8, gt=0, description="Friction-pyramid coefficient of the planned contact forces (kept below the simulated friction for margin).")
     regularization: float = Field(1e-3, ge=0, description="Weight of the squared contact forces (in body weights) against the force balance.")
-    grip: float = Field(0.5, ge=0, description="Each hand in contact with a held object (off the floor in the reference) presses with at least this many times the object's weight (normal force), so the grasp holds against slip: at 0.5 the object errors of lift / cylinder, carry / box and carry / cylinder fell from 5.6 / 5.4 / 6.7 to 4.0 / 3.9 / 5.3 cm (300 frames, docs/benchmarks.md); pressing a pushed box tipped it.")
+    grip: float = Field(0.5, ge=0, description="Each hand in contact with a held object (off the floor in the reference) presses with at least this many times the object's weight (normal force), so the grasp holds against slip: at 0.5 the object errors of lift / cylinder, carry / box and carry / cylinder fell from 5.6 / 5.4 / 6.7 to 4.5 / 3.9 / 5.3 cm (300 frames, docs/benchmarks.md); pressing a pushed box tipped it.")
 
 
 class MPCConfig(Strict):
