@@ -129,12 +129,11 @@ def reset_data(world: MjcWorld, reference, frame: int = 0):
     return d
 
 
-def initial_state(world: MjcWorld, reference) -> np.ndarray:
-    """(nstate,) float64 ``mjSTATE_FULLPHYSICS`` state of ``reference`` at its first frame: where
-    a replay of the stored controls starts (``structures.Simulation.initial_state``)."""
+def full_state(world: MjcWorld, d) -> np.ndarray:
+    """(nstate,) float64 ``mjSTATE_FULLPHYSICS`` state of ``d``: what a replay of stored controls
+    starts from (``structures.Simulation.initial_state``)."""
     import mujoco
 
-    d = reset_data(world, reference, 0)
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     x = np.empty(mujoco.mj_stateSize(world.model, spec))
     mujoco.mj_getState(world.model, d, x, spec)

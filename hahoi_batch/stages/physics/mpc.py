@@ -28,7 +28,7 @@ import numpy as np
 
 from hahoi_batch.stages.physics.config import PhysicsConfig
 from hahoi_batch.stages.physics.env import Reference
-from hahoi_batch.stages.physics.mjc import MjcWorld, reset_data
+from hahoi_batch.stages.physics.mjc import MjcWorld, full_state, reset_data
 
 _UNPERTURBED = ("finger", "thumb", "toes")
 _ARM = ("clavicle", "upper_arm", "forearm", "hand", "neck", "head")
@@ -179,16 +179,14 @@ def track(world: MjcWorld, reference: Reference, nominal: np.ndarray, config: Ph
     interp = np.stack([np.interp(np.arange(H), knot_t, np.eye(K)[k]) for k in range(K)], axis=1) if K > 1 else np.ones((H, 1))
     rng = np.random.default_rng(c.seed)
     state_spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    nstate = mujoco.mj_stateSize(m, state_spec)
     qpos_at = 1  # FULLPHYSICS = time, qpos, qvel, ...
 
     d = reset_data(world, reference, 0)
     scratch = mujoco.MjData(m)
     datas = [mujoco.MjData(m) for _ in range(c.threads)]
     observer = Observer(world, reference, config)
-    x0 = np.empty(nstate)
-    mujoco.mj_getState(m, d, x0, state_spec)
-    initial_state = x0.copy()
+    initial_state = full_state(world, d)
+    x0 = initial_state.copy()  # the planning start, refreshed every control step
     obs = [observer.read(d, 0)]
     controls: list[np.ndarray] = []
     terminated_at = 0 if observer.failed(obs[0]) else -1

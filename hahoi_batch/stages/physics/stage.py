@@ -429,7 +429,7 @@ def _ppo_simulation(problem: Problem, config: PhysicsConfig, roll: Rollout, s: i
     replays what MuJoCo Warp simulated up to the engines' numerical differences."""
     import mujoco
 
-    from hahoi_batch.stages.physics.mjc import MjcWorld, initial_state
+    from hahoi_batch.stages.physics.mjc import MjcWorld, full_state, reset_data
 
     world = MjcWorld.build(problem.spec, problem.mesh, config)
     L = int(roll.length[s])
@@ -439,7 +439,7 @@ def _ppo_simulation(problem: Problem, config: PhysicsConfig, roll: Rollout, s: i
     return Simulation(
         status="success" if report["physics_success"] else "failed", reason=None, controller="ppo", engine="newton",
         mujoco_version=mujoco.__version__, model_mjb=Simulation.mjb_of(world.model), mjcf=problem.spec.mjcf,
-        control_fps=config.sim.control_fps, substeps=config.sim.substeps, initial_state=initial_state(world, problem.reference),
+        control_fps=config.sim.control_fps, substeps=config.sim.substeps, initial_state=full_state(world, reset_data(world, problem.reference)),
         controls=np.asarray(roll.controls[: L - 1, s], np.float32), qpos=qpos, settings=_settings(config),
     )
 
