@@ -104,9 +104,12 @@ def is_sequence_id(text: str) -> bool:
     return SEQUENCE_ID_RE.fullmatch(text) is not None
 
 
-TRAJECTORY_KINDS = ("kinematic", "physics")
-"""``kinematic`` = tau* (after contact refinement, or ground truth for synthetic data);
-``physics`` = tau_phys (one rollout of the trained controller in simulation)."""
+TRAJECTORY_KINDS = ("kinematic", "physics", "coarse")
+"""``kinematic`` = tau* (the contact-refined reconstruction of a video, tau0 where no contact
+stage ran, or ground truth for synthetic data; the physics reference); ``physics`` = tau_phys (one
+rollout of the trained controller in simulation); ``coarse`` = tau0, the reconstruction before
+contact refinement (videos only, where refinement ran). A sequence's frames rows come in this
+order; ``coarse`` is last (schema 1.2.0), so sequences without it are written as before."""
 
 
 # --- dataset.json --------------------------------------------------------------------------

@@ -7,7 +7,8 @@ field list by hand.
 
 Versioning: ``MAJOR.MINOR.PATCH``. Readers and the validator accept any file whose major version
 equals ``SCHEMA_MAJOR``; a later minor version may add nullable columns (and optional JSON keys),
-which are accepted and ignored. Another major version is refused.
+which are accepted and ignored, or trajectory kinds (1.2.0: ``coarse``). Another major version is
+refused.
 """
 
 from __future__ import annotations
@@ -20,9 +21,9 @@ from pathlib import Path
 import pyarrow as pa
 
 SCHEMA_NAME = "hahoi-v1"
-SCHEMA_VERSION = "1.1.0"
+SCHEMA_VERSION = "1.2.0"
 SCHEMA_MAJOR = 1
-SCHEMA_MINOR = 1
+SCHEMA_MINOR = 2
 
 _SCHEMA_DIRS = (
     Path(__file__).resolve().parent.parent / "schemas" / SCHEMA_NAME,  # source checkout

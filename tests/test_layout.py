@@ -40,7 +40,7 @@ def _old_dataset_json(body_model: dict, shard_size: int, shards: list[dict]) -> 
             "ground_z": 0.0, "gravity": [0.0, 0.0, -9.81], "quaternion_order": "xyzw",
         },
         "body_model": body_model,
-        "trajectory_kinds": ["kinematic", "physics"],
+        "trajectory_kinds": ["kinematic", "physics", "coarse"],  # coarse since 1.2.0
         "shard_size": shard_size,
         "counts": {
             "shards": len(shards),

@@ -71,3 +71,12 @@ def test_schema_readme_is_generated_from_the_files():
     assert (
         subprocess.run([sys.executable, str(tool), "--check"]).returncode == 0
     ), "run python tools/schema_doc.py"
+
+
+def test_trajectory_kinds_are_the_schema_enums():
+    from hahoi_batch.layout import TRAJECTORY_KINDS
+
+    dataset = schema.json_schema("dataset")["properties"]["trajectory_kinds"]["items"]["enum"]
+    frame = schema.json_schema("mcap/hahoi.FrameVectors")["properties"]["kind"]["enum"]
+    assert tuple(dataset) == tuple(frame) == TRAJECTORY_KINDS
+    assert TRAJECTORY_KINDS[:2] == ("kinematic", "physics")  # coarse last: older rows keep their order

@@ -1,4 +1,4 @@
-"""Regenerate the field tables of schemas/README.md from the schema files.
+"""Regenerate the field tables (and the version in the title) of schemas/README.md from the schema files.
 
     python tools/schema_doc.py          # rewrite the tables in place
     python tools/schema_doc.py --check  # exit 1 when the README is stale (used by the tests)
@@ -24,6 +24,7 @@ def table(name: str) -> str:
 
 
 def render(text: str) -> str:
+    text = re.sub(r"^(# .*\(version )[0-9.]+(\))", rf"\g<1>{schema.SCHEMA_VERSION}\g<2>", text, count=1, flags=re.M)
     for name in ("frames", "sequences"):
         begin, end = f"<!-- BEGIN {name} -->", f"<!-- END {name} -->"
         text = re.sub(re.escape(begin) + ".*?" + re.escape(end), f"{begin}\n{table(name)}\n{end}", text, flags=re.S)

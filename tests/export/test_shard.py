@@ -165,9 +165,10 @@ def test_accepts_added_optional_column_of_later_minor(dataset_copy):
     )
     assert any("unexpected column" in l for l in _lines(dataset_copy / SHARD))
     manifest = json.loads((shard / "manifest.json").read_text())
-    manifest["schema_version"] = "1.2.0"
+    major, minor, _ = schema.parse_version(schema.SCHEMA_VERSION)
+    manifest["schema_version"] = f"{major}.{minor + 1}.0"
     (shard / "manifest.json").write_text(json.dumps(manifest))
-    # the shard alone is valid under a later minor version (1.2.0); the dataset's manifest hash is now stale, nothing else
+    # the shard alone is valid under a later minor version; the dataset's manifest hash is now stale, nothing else
     assert validate(shard).ok, validate(shard).lines()
     ds = open_dataset(dataset_copy)
     assert "extra_score" not in ds.load(ds.sequence_ids[0])
