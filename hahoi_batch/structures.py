@@ -105,7 +105,7 @@ class ObjectTrack:
 
 @dataclass
 class Trajectory:
-    """One kind of trajectory (kinematic or physics) of one sequence: what one set of
+    """One kind of trajectory (kinematic, physics or coarse) of one sequence: what one set of
     ``frames.parquet`` rows holds.
 
     kind: one of ``TRAJECTORY_KINDS``.

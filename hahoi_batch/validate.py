@@ -45,6 +45,8 @@ TIME_TOL = 1e-6
 MAX_PER_CHECK = 20
 BATCH_ROWS = 2048
 MCAP_SCHEMA_SAMPLE = 4
+SCENE_KINDS = ("kinematic", "physics")
+"""Kinds a USD scene may animate (``scene_trajectory``): physics when simulation-ready, else kinematic."""
 
 
 @dataclass
@@ -319,6 +321,11 @@ def _validate_sequences(d: Path, label: str, manifest: Manifest, version, body: 
         bad_kinds = [k for k in r["kinds"] if k not in TRAJECTORY_KINDS] or ([] if r["kinds"] else ["(none)"])
         if bad_kinds:
             report.add(fname, f"{where}: kinds", f"expected a non-empty subset of {list(TRAJECTORY_KINDS)}, found {r['kinds']}")
+        elif "coarse" in r["kinds"] and "kinematic" not in r["kinds"]:
+            report.add(fname, f"{where}: kinds", f"expected kinematic beside coarse (tau0 is kept only next to the refined tau*), found {r['kinds']}")
+        scene_kind = r.get("scene_trajectory")
+        if scene_kind is not None and (scene_kind not in SCENE_KINDS or scene_kind not in r["kinds"]):
+            report.add(fname, f"{where}: scene_trajectory", f"expected one of {[k for k in SCENE_KINDS if k in r['kinds']]} (a kind of the sequence), found {scene_kind!r}")
         for col, value in r.items():
             if isinstance(value, float) and not math.isfinite(value):
                 report.add(fname, f"{where}: {col}", f"expected a finite value, found {value}", check=f"finite {col}")

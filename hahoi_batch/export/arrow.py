@@ -10,7 +10,7 @@ import numpy as np
 import pyarrow as pa
 
 from hahoi_batch import schema
-from hahoi_batch.structures import TRACKER_MODES, Sequence, Trajectory
+from hahoi_batch.structures import TRACKER_MODES, TRAJECTORY_KINDS, Sequence, Trajectory
 
 
 def _numpy_dtype(t: pa.DataType):
@@ -97,8 +97,6 @@ def trajectory_columns(seq: Sequence, traj: Trajectory) -> dict[str, np.ndarray]
 
 def frames_table(seq: Sequence, kinds: tuple[str, ...] | None = None) -> pa.Table:
     """All ``frames`` rows of a sequence (kinds in TRAJECTORY_KINDS order), as an Arrow table."""
-    from hahoi_batch.structures import TRAJECTORY_KINDS
-
     target = schema.arrow_schema("frames")
     tables = []
     for kind in TRAJECTORY_KINDS:
@@ -109,15 +107,16 @@ def frames_table(seq: Sequence, kinds: tuple[str, ...] | None = None) -> pa.Tabl
 
 
 def sequence_row(seq: Sequence, files: dict[str, str], joint_count: int, object_mass: float) -> dict:
-    """The ``sequences`` row of a sequence as a dict of Python values (QC figures default to null)."""
-    traj = next(iter(seq.trajectories.values()))
+    """The ``sequences`` row of a sequence as a dict of Python values (QC figures default to null).
+    Image size and body shape are the kinematic trajectory's (every kind shares them)."""
+    traj = seq.trajectories.get("kinematic") or next(iter(seq.trajectories.values()))
     row = {
         "sequence_id": seq.sequence_id,
         "source_uri": seq.source_uri,
         "source_sha256": seq.source_sha256,
         "fps": float(seq.fps),
         "frame_count": int(seq.num_frames),
-        "kinds": [k for k in ("kinematic", "physics") if k in seq.trajectories],
+        "kinds": [k for k in TRAJECTORY_KINDS if k in seq.trajectories],
         "image_width": int(traj.camera.width),
         "image_height": int(traj.camera.height),
         "body_model": seq.body_model,

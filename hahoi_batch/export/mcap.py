@@ -3,8 +3,8 @@
 File layout: zstd-compressed chunks, schema encoding ``jsonschema``, message encoding ``json``; the
 schemas are the files of ``schemas/hahoi-v1/mcap/`` (Foxglove well-known schemas and
 ``hahoi.FrameVectors``), embedded as they are. For every trajectory kind ``K`` present in the
-sequence (``kinematic``, ``physics``) there are three channels, each with exactly one message per
-frame:
+sequence (``kinematic``, ``physics``, ``coarse``) there are three channels, each with exactly one
+message per frame:
 
 =================  ==========================  ==================================================
 topic              schema                      content of the message of frame t
@@ -24,7 +24,7 @@ topic              schema                      content of the message of frame t
 
 One ``/K/tf`` per kind rather than one shared ``/tf``: every channel then holds one message per
 frame whatever kinds are present, and a viewer can hide a kind by topic; the frame ids are
-kind-prefixed, so both kinds show in one 3D scene (fixed frame ``world``, z-up, metres).
+kind-prefixed, so all kinds show in one 3D scene (fixed frame ``world``, z-up, metres).
 
 Times: ``log_time = publish_time = round(timestamp * 1e9)`` ns with ``timestamp = frame_index /
 fps``; the Foxglove ``timestamp`` fields hold the same time. Messages are written in frame order
@@ -68,7 +68,7 @@ SCHEMA_SAMPLE = 16
 
 CONTACT_SPHERE_DIAMETER = 0.03  # [m]
 SKELETON_THICKNESS = 0.01  # [m]
-_KIND_COLORS = {"kinematic": (0.25, 0.55, 0.95), "physics": (0.95, 0.55, 0.2)}
+_KIND_COLORS = {"kinematic": (0.25, 0.55, 0.95), "physics": (0.95, 0.55, 0.2), "coarse": (0.6, 0.6, 0.6)}
 _CONTACT_COLOR = {"r": 1.0, "g": 0.1, "b": 0.1, "a": 0.9}
 _IDENTITY_POSE = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
 _ZERO_DURATION = {"sec": 0, "nsec": 0}

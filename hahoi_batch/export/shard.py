@@ -86,9 +86,12 @@ class ShardWriter:
         if self._rows and sid <= self._rows[-1]["sequence_id"]:
             raise DatasetError(f"sequences must be added in ascending id order: {sid!r} after {self._rows[-1]['sequence_id']!r}")
         joint_count = len(self.body.joint_names)
+        ref = seq.trajectories.get("kinematic") or next(iter(seq.trajectories.values()))
         for traj in seq.trajectories.values():
             if traj.body.joint_rot.shape[1] != joint_count:
                 raise DatasetError(f"{sid}: {traj.kind} trajectory has {traj.body.joint_rot.shape[1]} joints, body model {self.body.name} has {joint_count}")
+            if traj.num_frames != ref.num_frames:  # sequences.parquet has one frame_count per sequence
+                raise DatasetError(f"{sid}: {traj.kind} trajectory has {traj.num_frames} frames, {ref.kind} has {ref.num_frames}")
         files = {
             "scene": layout.scene_path(sid),
             "trajectory": layout.trajectory_path(sid),

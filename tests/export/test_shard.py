@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import signal
@@ -18,7 +19,10 @@ import pytest
 from hahoi_batch import schema
 from hahoi_batch.atomic import sha256_file
 from hahoi_batch.dataset import open_dataset
+from hahoi_batch.export import arrow
 from hahoi_batch.export.shard import DatasetError, DatasetWriter
+from hahoi_batch.layout import TRAJECTORY_KINDS
+from hahoi_batch.structures import Simulation
 from hahoi_batch.validate import validate
 
 SHARD = "shards/shard-00000"
@@ -61,6 +65,101 @@ def test_round_trip(dataset_root, synth_sequences):
             _assert_trajectories_equal(seq.trajectories[kind], back.trajectories[kind])
         np.testing.assert_allclose(back.mesh.vertices, seq.mesh.vertices, atol=1e-6)
         np.testing.assert_array_equal(back.mesh.faces, seq.mesh.faces)
+
+
+REFINE_QC = {"contact_distance_cm": 0.4, "coarse_penetration_cm": 1.5, "refine_body_change_cm": 1.0,
+             "refine_object_change_cm": 2.0, "refine_object_rotation_deg": 3.0}
+"""QC figures of schema 1.2.0, as a contact-refinement stage fills them."""
+
+
+def _with_coarse(seq, physics: bool):
+    """A copy with a ``coarse`` trajectory (tau0: the kinematic one moved by a few cm), the
+    refinement QC figures and, with ``physics``, a simulation-ready physics trajectory. coarse
+    comes first in the dict: the rows must still follow TRAJECTORY_KINDS."""
+    out = copy.deepcopy(seq)
+    coarse = copy.deepcopy(out.trajectories["kinematic"])
+    coarse.kind = "coarse"
+    coarse.object.pos = (coarse.object.pos + np.float32([0.02, 0.0, 0.0])).astype(np.float32)
+    coarse.body.root_pos = (coarse.body.root_pos + np.float32([0.0, 0.01, 0.0])).astype(np.float32)
+    out.trajectories = {"coarse": coarse, **out.trajectories}
+    if physics:
+        phys = copy.deepcopy(out.trajectories["kinematic"])
+        phys.kind = "physics"
+        phys.object.pos = (phys.object.pos + np.float32([0.0, 0.0, 0.005])).astype(np.float32)
+        out.trajectories["physics"] = phys
+        out.simulation = Simulation(status="success", reason=None, controller="mpc", engine="mujoco")
+    out.qc.update(REFINE_QC)
+    return out
+
+
+def test_coarse_trajectory_round_trips_and_validates(tmp_path, anny, synth_sequences):
+    from pxr import Usd
+
+    seqs = [_with_coarse(synth_sequences[0], physics=True), _with_coarse(synth_sequences[1], physics=False), synth_sequences[2]]
+    root = tmp_path / "ds"
+    writer = DatasetWriter.create(root, anny, shard_size=4)
+    with writer.shard(0) as shard:
+        for seq in seqs:
+            shard.add(seq)
+    report = validate(root)
+    assert report.ok, report.lines()
+    ds = open_dataset(root)
+    assert ds.meta.trajectory_kinds == TRAJECTORY_KINDS == ("kinematic", "physics", "coarse")
+    frames = pq.read_table(root / SHARD / "frames.parquet", columns=["sequence_id", "kind"])
+    for seq in seqs:
+        sid = seq.sequence_id
+        info = ds.info(sid)
+        kinds = [k for k in TRAJECTORY_KINDS if k in seq.trajectories]
+        assert info["kinds"] == kinds and info["frame_count"] == seq.num_frames
+        rows = [k for s, k in zip(frames["sequence_id"].to_pylist(), frames["kind"].to_pylist()) if s == sid]
+        assert rows == [k for k in kinds for _ in range(seq.num_frames)]  # kinematic, physics, coarse
+        back = ds.load_sequence(sid)
+        assert set(back.trajectories) == set(seq.trajectories)
+        for kind in seq.trajectories:
+            assert back.trajectories[kind].kind == kind
+            _assert_trajectories_equal(seq.trajectories[kind], back.trajectories[kind])
+        for name in REFINE_QC:
+            want = seq.qc.get(name)
+            assert (info[f"qc_{name}"] is None) if want is None else info[f"qc_{name}"] == pytest.approx(want)
+        scene_kind = "physics" if seq.sim_ready else "kinematic"  # never coarse
+        assert info["scene_trajectory"] == scene_kind and info["sim_ready"] is seq.sim_ready
+        stage = Usd.Stage.Open(str(root / SHARD / info["scene"]))
+        assert stage.GetPrimAtPath("/World").GetAttribute("hahoi:trajectory_kind").Get() == scene_kind
+    from mcap.reader import make_reader
+
+    with open(root / SHARD / ds.info(seqs[0].sequence_id)["trajectory"], "rb") as f:
+        topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
+    assert {"/coarse/tf", "/coarse/scene", "/hahoi/coarse/frame"} <= topics and "/physics/tf" in topics
+
+
+def test_a_sequence_without_coarse_has_the_rows_it_had(synth_sequences, anny):
+    """coarse is the last kind: it appends rows, and a sequence without it has the frames rows
+    (kinematic, then physics) and sequences values it had under 1.1.0; the 1.2.0 columns are null."""
+    seq = copy.deepcopy(synth_sequences[0])
+    phys = copy.deepcopy(seq.trajectories["kinematic"])
+    phys.kind = "physics"
+    seq.trajectories["physics"] = phys
+    old = arrow.frames_table(seq)
+    assert old["kind"].to_pylist() == ["kinematic"] * seq.num_frames + ["physics"] * seq.num_frames
+    new = arrow.frames_table(_with_coarse(seq, physics=False))
+    assert new.slice(0, old.num_rows).equals(old)
+    assert new.slice(old.num_rows)["kind"].to_pylist() == ["coarse"] * seq.num_frames
+    files = {"scene": "s", "trajectory": "t", "mesh": "m"}
+    row = arrow.sequence_row(seq, files, len(anny.joint_names), 1.0)
+    refined = arrow.sequence_row(_with_coarse(seq, physics=False), files, len(anny.joint_names), 1.0)
+    assert row["kinds"] == ["kinematic", "physics"] and refined["kinds"] == ["kinematic", "physics", "coarse"]
+    assert all(row[f"qc_{name}"] is None for name in REFINE_QC)
+    assert {k: v for k, v in refined.items() if k != "kinds" and k[3:] not in REFINE_QC} == {k: v for k, v in row.items() if k != "kinds" and k[3:] not in REFINE_QC}
+
+
+def test_writer_refuses_kinds_of_different_lengths(tmp_path, anny, synth_sequences):
+    seq = _with_coarse(synth_sequences[0], physics=False)
+    coarse = seq.trajectories["coarse"]
+    coarse.frame_index = coarse.frame_index[:-1]
+    writer = DatasetWriter.create(tmp_path / "ds", anny, shard_size=2)
+    with pytest.raises(DatasetError, match="coarse trajectory has"):
+        with writer.shard(0) as shard:
+            shard.add(seq)
 
 
 def test_reader_api(dataset_root, synth_sequences, anny):
@@ -172,6 +271,23 @@ def test_accepts_added_optional_column_of_later_minor(dataset_copy):
     assert validate(shard).ok, validate(shard).lines()
     ds = open_dataset(dataset_copy)
     assert "extra_score" not in ds.load(ds.sequence_ids[0])
+
+
+def _rewrite_sequences(shard: Path, column: str, values: list):
+    path = shard / "sequences.parquet"
+    t = pq.read_table(path)
+    i = t.schema.get_field_index(column)
+    pq.write_table(t.set_column(i, t.schema.field(i), pa.array(values, t.schema.field(i).type)), path, compression="zstd")
+    _fix_manifest(shard, "sequences.parquet")
+
+
+def test_scene_trajectory_and_coarse_kinds(dataset_copy):
+    shard = dataset_copy / SHARD
+    n = pq.read_metadata(shard / "sequences.parquet").num_rows
+    _rewrite_sequences(shard, "scene_trajectory", ["coarse"] + ["kinematic"] * (n - 1))
+    assert any("row 0 (" in l and "scene_trajectory: expected one of ['kinematic']" in l for l in _lines(shard)), _lines(shard)
+    _rewrite_sequences(shard, "kinds", [["coarse"]] + [["kinematic"]] * (n - 1))
+    assert any("row 0 (" in l and "kinds: expected kinematic beside coarse" in l for l in _lines(shard)), _lines(shard)
 
 
 def test_truncated_parquet(dataset_copy):
