@@ -68,6 +68,11 @@ def _cmd_convert(args) -> int:
 
         print(f"evaluation against {job.evaluate_against}:")
         main_evaluate(job.output, job.evaluate_against)
+        from hahoi_batch.evaluate import compare_refinement, format_refinement
+
+        refinement = compare_refinement(job.output, job.evaluate_against)
+        if refinement["with_coarse"]:  # some sequences kept tau0 beside the contact-refined tau*
+            print(format_refinement(refinement))
         if job.stages.physics.enabled:
             from hahoi_batch.evaluate import compare_physics, format_physics
 
@@ -133,7 +138,7 @@ def _cmd_export(args) -> int:
             print(f"skipped {sid}: not simulation-ready ({failure})", file=sys.stderr)
             continue
         seq = ds.load_sequence(sid)
-        kinds = [args.kind] if args.kind else list(seq.trajectories)
+        kinds = [args.kind] if args.kind else ["kinematic", "physics"]  # coarse (tau0) only when asked for
         for kind in kinds:
             if kind in seq.trajectories:
                 path = export_sequence(seq, body, args.format, out, kind=kind)
@@ -157,6 +162,12 @@ def _cmd_evaluate(args) -> int:
         cmp = compare_physics(args.pred, args.gt, body=body, protocol=args.protocol, window=args.window)
         print(json.dumps(cmp, indent=1) if args.json else format_physics(cmp))
         return 0 if cmp["within_tolerance"] else 1
+    if args.refinement:
+        from hahoi_batch.evaluate import compare_refinement, format_refinement
+
+        cmp = compare_refinement(args.pred, args.gt, body=body, protocol=args.protocol, window=args.window)
+        print(json.dumps(cmp, indent=1) if args.json else format_refinement(cmp))
+        return 0 if cmp["compared"] and not cmp["errors"] else 1
     return main_evaluate(args.pred, args.gt, protocol=args.protocol, window=args.window, as_json=args.json,
                          kind=args.kind, body=body)
 
@@ -373,6 +384,7 @@ def _cmd_object(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hahoi-batch", description="Convert videos of people handling objects into simulation-ready humanoid-object datasets.")
     from hahoi_batch import __version__
+    from hahoi_batch.layout import TRAJECTORY_KINDS
 
     p.add_argument("--version", action="version", version=f"hahoi-batch {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
@@ -399,7 +411,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("path", help="dataset root")
     e.add_argument("--format", required=True, help="protomotions | isaaclab-amp")
     e.add_argument("--out", required=True, help="output directory")
-    e.add_argument("--kind", choices=["kinematic", "physics"], help="trajectory kind (default: every kind present)")
+    e.add_argument("--kind", choices=list(TRAJECTORY_KINDS), help="trajectory kind (default: kinematic and physics, where present)")
     e.add_argument("--include-failed", action="store_true", help="also export sequences whose physics projection failed (their kinematic trajectory)")
     e.set_defaults(func=_cmd_export)
 
@@ -408,8 +420,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--gt", required=True, help="ground-truth dataset root")
     ev.add_argument("--protocol", choices=["first-frame", "window"], default="first-frame")
     ev.add_argument("--window", type=int, default=300, help="frames per alignment window (protocol window)")
-    ev.add_argument("--kind", choices=["kinematic", "physics"], default="kinematic", help="predicted trajectory kind")
-    ev.add_argument("--physics", action="store_true", help="tau_phys beside tau0 on the simulation-ready sequences (CD-h / CD-o; exit 1 unless within tau0 + 2 cm)")
+    ev.add_argument("--kind", choices=list(TRAJECTORY_KINDS), default="kinematic", help="predicted trajectory kind (coarse: tau0, before contact refinement)")
+    side = ev.add_mutually_exclusive_group()
+    side.add_argument("--physics", action="store_true", help="tau_phys beside its kinematic reference on the simulation-ready sequences (CD-h / CD-o; exit 1 unless within it + 2 cm)")
+    side.add_argument("--refinement", action="store_true", help="without (coarse) and with (kinematic) contact refinement, on the sequences that have both (every metric; exit 1 when none was compared)")
     ev.add_argument("--json", action="store_true")
     _add_body_args(ev, choose=False)
     ev.set_defaults(func=_cmd_evaluate)

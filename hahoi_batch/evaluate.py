@@ -35,7 +35,10 @@ CARI4D reports the same figures (its code was not read here). CD-c is not in Vis
 
 Entry points: ``evaluate_sequences`` (two ``Sequence`` objects), ``evaluate_motion`` (any posed
 meshes, e.g. SMPL-H from ``hahoi_batch.behave``), ``evaluate_datasets`` (two dataset roots,
-sequences matched by id), ``format_table`` / ``to_json`` and ``main_evaluate`` for the CLI.
+sequences matched by id), ``format_table`` / ``to_json`` and ``main_evaluate`` for the CLI;
+``compare_physics`` (tau_phys beside its kinematic reference) and ``compare_refinement`` (the
+``coarse`` trajectory, tau0 before contact refinement, beside the ``kinematic`` one, tau*) score
+two kinds side by side.
 """
 
 from __future__ import annotations
@@ -175,16 +178,21 @@ class EvaluationResult:
     @property
     def mean(self) -> dict[str, float]:
         """Mean of every metric (and ``pen_gt``) over the scored sequences."""
-        keys = [*METRICS, "pen_gt"]
-        if not self.sequences:
-            return {key: math.nan for key in keys}
-        with np.errstate(all="ignore"):
-            values = np.array([[getattr(s, key) for key in keys] for s in self.sequences], dtype=np.float64)
-            means = [float(np.nanmean(col)) if np.isfinite(col).any() else math.nan for col in values.T]
-        return dict(zip(keys, means))
+        return mean_scores(self.sequences)
 
     def to_json(self) -> dict:
         return to_json(self)
+
+
+def mean_scores(scores: list[SequenceScore]) -> dict[str, float]:
+    """Mean of every metric (and ``pen_gt``) over ``scores``, ignoring NaN (NaN when none is finite)."""
+    keys = [*METRICS, "pen_gt"]
+    if not scores:
+        return {key: math.nan for key in keys}
+    with np.errstate(all="ignore"):
+        values = np.array([[getattr(s, key) for key in keys] for s in scores], dtype=np.float64)
+        means = [float(np.nanmean(col)) if np.isfinite(col).any() else math.nan for col in values.T]
+    return dict(zip(keys, means))
 
 
 def _finite_or_none(x):
@@ -209,25 +217,33 @@ def to_json(result: EvaluationResult) -> dict:
     }
 
 
+def _fmt(x: float) -> str:
+    return "-" if not math.isfinite(x) else f"{x:.3f}"
+
+
+def _markdown(first: list[str], rows: list[list[str]], last: tuple[str, ...] = ()) -> list[str]:
+    """Lines of a markdown table with columns ``first``, every metric of ``METRICS``, ``last``."""
+    header = [*first, *(f"{label} [{unit}]" for label, unit in METRICS.values()), *last]
+    return ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] * len(header)) + "|"] + ["| " + " | ".join(r) + " |" for r in rows]
+
+
+def _protocol(protocol: str, window: int) -> str:
+    align = f"window of {window} frames" if protocol == "window" else "first frame"
+    return f"protocol: {protocol} ({align})"
+
+
 def format_table(result: EvaluationResult) -> str:
     """A markdown table: one row per sequence and a mean row, then a line naming the settings."""
-
-    def fmt(x: float) -> str:
-        return "-" if not math.isfinite(x) else f"{x:.3f}"
-
-    header = ["sequence", "frames", *(f"{label} [{unit}]" for label, unit in METRICS.values()), "Pen GT [cm]"]
     rows = [
-        [s.sequence_id, f"{s.scored_frames}/{s.num_frames}", *(fmt(v) for v in s.metrics().values()), fmt(s.pen_gt)]
+        [s.sequence_id, f"{s.scored_frames}/{s.num_frames}", *(_fmt(v) for v in s.metrics().values()), _fmt(s.pen_gt)]
         for s in result.sequences
     ]
     mean = result.mean
-    rows.append(["**mean**", str(len(result.sequences)), *(fmt(mean[k]) for k in METRICS), fmt(mean["pen_gt"])])
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] * len(header)) + "|"]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
-    align = f"window of {result.window} frames" if result.protocol == "window" else "first frame"
+    rows.append(["**mean**", str(len(result.sequences)), *(_fmt(mean[k]) for k in METRICS), _fmt(mean["pen_gt"])])
+    lines = _markdown(["sequence", "frames"], rows, ("Pen GT [cm]",))
     lines.append("")
     lines.append(
-        f"protocol: {result.protocol} ({align}); prediction kind {result.kind!r} vs ground truth "
+        f"{_protocol(result.protocol, result.window)}; prediction kind {result.kind!r} vs ground truth "
         f"{result.gt_kind!r}; {result.samples} samples per mesh; frames = scored (chamfer) / total; "
         "CD = chamfer, both directions summed; Acc per frame^2 at the sequence frame rate."
     )
@@ -397,6 +413,13 @@ def evaluate_sequences(
     )
 
 
+def _dataset(path_or_dataset):
+    """An opened ``Dataset`` of a dataset root (or the ``Dataset`` itself)."""
+    from hahoi_batch.dataset import Dataset, open_dataset
+
+    return path_or_dataset if isinstance(path_or_dataset, Dataset) else open_dataset(path_or_dataset)
+
+
 def evaluate_datasets(
     pred,
     gt,
@@ -416,11 +439,9 @@ def evaluate_datasets(
     kind is absent, ...) is listed in ``errors``; ground truth without prediction in ``missing``.
     """
     from hahoi_batch.bodies import load_body
-    from hahoi_batch.dataset import Dataset, open_dataset
 
     _check_options(protocol, window)
-    pred_ds = pred if isinstance(pred, Dataset) else open_dataset(pred)
-    gt_ds = gt if isinstance(gt, Dataset) else open_dataset(gt)
+    pred_ds, gt_ds = _dataset(pred), _dataset(gt)
     pred_body, gt_body = pred_ds.body_model.name, gt_ds.body_model.name
     if pred_body != gt_body:
         raise ValueError(f"prediction uses body model {pred_body!r}, ground truth {gt_body!r}: vertices do not correspond")
@@ -489,32 +510,37 @@ def main_evaluate(
 
 
 PHYSICS_TOLERANCE_CM = 2.0
-"""tau_phys may be this much worse than tau0 in CD-h and CD-o [cm] on a simulation-ready sequence."""
+"""tau_phys may be this much worse than its kinematic reference in CD-h and CD-o [cm] on a
+simulation-ready sequence."""
+
+
+def _side_by_side(first, second, gt, kinds: tuple[str, str], body, options: dict):
+    """Score kind ``kinds[0]`` of the dataset ``first`` and kind ``kinds[1]`` of ``second`` (both
+    opened, ``second`` a subset of the same predictions) against the ground truth ``gt``. Returns
+    (first result, second result or None when ``second`` is empty, [(first score, second score)]
+    of the sequences scored in both, in ``first``'s order)."""
+    from hahoi_batch.bodies import load_body
+
+    body = body if body is not None else load_body(gt.body_model.name)
+    a = evaluate_datasets(first, gt, kind=kinds[0], body=body, **options)
+    b = evaluate_datasets(second, gt, kind=kinds[1], body=body, **options) if len(second) else None
+    by_id = {s.sequence_id: s for s in (b.sequences if b else [])}
+    return a, b, [(s, by_id[s.sequence_id]) for s in a.sequences if s.sequence_id in by_id]
 
 
 def compare_physics(pred, gt, body=None, **options) -> dict:
     """What physics did to the reconstruction: the simulation-ready share of the scored sequences
-    and, on the simulation-ready ones, CD-h / CD-o of tau_phys beside tau0's (both against the
-    ground truth's kinematic trajectory, same protocol).
+    and, on the simulation-ready ones, CD-h / CD-o of tau_phys beside its kinematic reference's
+    (tau*, or tau0 where no contact stage ran; the ``*_tau0`` keys), both against the ground
+    truth's kinematic trajectory, same protocol.
 
     Returns {"sim_ready": k, "scored": n, "sequences": [{sequence_id, cd_h_tau0, cd_h_phys,
     cd_o_tau0, cd_o_phys}], "within_tolerance": bool (every delta <= PHYSICS_TOLERANCE_CM),
     "mean": {...}}; options go to ``evaluate_datasets``.
     """
-    from hahoi_batch.dataset import Dataset, open_dataset
-
-    pred_ds = pred if isinstance(pred, Dataset) else open_dataset(pred)
-    gt_ds = gt if isinstance(gt, Dataset) else open_dataset(gt)
-    kin = evaluate_datasets(pred_ds, gt_ds, kind="kinematic", body=body, **options)
-    ready = [s.sequence_id for s in kin.sequences if pred_ds.info(s.sequence_id).get("sim_ready")]
-    phys = evaluate_datasets(pred_ds.filter(sim_ready=True), gt_ds, kind="physics", body=body, **options) if ready else None
-    by_id = {s.sequence_id: s for s in (phys.sequences if phys else [])}
-    rows = []
-    for s in kin.sequences:
-        p = by_id.get(s.sequence_id)
-        if p is None:
-            continue
-        rows.append({"sequence_id": s.sequence_id, "cd_h_tau0": s.cd_h, "cd_h_phys": p.cd_h, "cd_o_tau0": s.cd_o, "cd_o_phys": p.cd_o})
+    pred_ds, gt_ds = _dataset(pred), _dataset(gt)
+    kin, _, pairs = _side_by_side(pred_ds, pred_ds.filter(sim_ready=True), gt_ds, ("kinematic", "physics"), body, options)
+    rows = [{"sequence_id": s.sequence_id, "cd_h_tau0": s.cd_h, "cd_h_phys": p.cd_h, "cd_o_tau0": s.cd_o, "cd_o_phys": p.cd_o} for s, p in pairs]
     ok = all(r["cd_h_phys"] <= r["cd_h_tau0"] + PHYSICS_TOLERANCE_CM and r["cd_o_phys"] <= r["cd_o_tau0"] + PHYSICS_TOLERANCE_CM for r in rows)
     mean = {k: float(np.mean([r[k] for r in rows])) for k in ("cd_h_tau0", "cd_h_phys", "cd_o_tau0", "cd_o_phys")} if rows else {}
     return {"sim_ready": len(rows), "scored": len(kin.sequences), "sequences": rows, "within_tolerance": bool(rows) and ok, "mean": mean}
@@ -524,9 +550,60 @@ def format_physics(cmp: dict) -> str:
     """The ``compare_physics`` result as a short table."""
     lines = [f"physics: simulation-ready {cmp['sim_ready']}/{cmp['scored']} scored sequences"]
     if cmp["sequences"]:
-        lines.append(f"  {'sequence':<28} {'CD-h tau0':>9} {'tau_phys':>9} {'CD-o tau0':>9} {'tau_phys':>9}  [cm]")
+        lines.append(f"  {'sequence':<28} {'CD-h kin':>9} {'tau_phys':>9} {'CD-o kin':>9} {'tau_phys':>9}  [cm]")
         for r in cmp["sequences"]:
             lines.append(f"  {r['sequence_id']:<28} {r['cd_h_tau0']:9.2f} {r['cd_h_phys']:9.2f} {r['cd_o_tau0']:9.2f} {r['cd_o_phys']:9.2f}")
         verdict = "within" if cmp["within_tolerance"] else "NOT within"
-        lines.append(f"  tau_phys is {verdict} tau0 + {PHYSICS_TOLERANCE_CM:g} cm (CD-h and CD-o) on every simulation-ready sequence")
+        lines.append(f"  tau_phys is {verdict} its kinematic reference + {PHYSICS_TOLERANCE_CM:g} cm (CD-h and CD-o) on every simulation-ready sequence")
+    return "\n".join(lines)
+
+
+REFINEMENT_ROWS = {"coarse": "without contact refinement (coarse)", "kinematic": "with (kinematic)"}
+"""Trajectory kind -> row label of ``format_refinement``, in row order."""
+
+
+def compare_refinement(pred, gt, body=None, **options) -> dict:
+    """What contact refinement did: every metric of the ``coarse`` trajectory (tau0) beside the
+    ``kinematic`` one (tau*) on the predicted sequences that have both, against the ground truth's
+    kinematic trajectory (same protocol); options go to ``evaluate_datasets``.
+
+    Returns {"with_coarse": sequences with both kinds, "compared": sequences scored in both,
+    "protocol", "window", "samples", "units", "mean": {kind: {metric: value}}, "sequences":
+    [{"sequence_id", "coarse": {...}, "kinematic": {...}}], "errors": {sequence_id: why}};
+    NaN is written as None.
+    """
+    _check_options(options.get("protocol", "first-frame"), options.get("window", DEFAULT_WINDOW))
+    pred_ds, gt_ds = _dataset(pred), _dataset(gt)
+    both = pred_ds.filter(predicate=lambda r: "coarse" in r["kinds"] and "kinematic" in r["kinds"])
+    out = {"with_coarse": len(both), "compared": 0, "protocol": options.get("protocol", "first-frame"),
+           "window": int(options.get("window", DEFAULT_WINDOW)), "samples": int(options.get("samples", metrics.DEFAULT_SAMPLES)),
+           "units": {key: unit for key, (_, unit) in METRICS.items()}, "mean": {}, "sequences": [], "errors": {}}
+    if not len(both):
+        return out
+    coarse, kin, pairs = _side_by_side(both, both, gt_ds, tuple(REFINEMENT_ROWS), body, options)
+
+    def plain(d: dict) -> dict:
+        return {k: _finite_or_none(v) for k, v in d.items() if k in METRICS}
+
+    out["compared"] = len(pairs)
+    out["mean"] = {kind: plain(mean_scores([pair[i] for pair in pairs])) for i, kind in enumerate(REFINEMENT_ROWS)}
+    out["sequences"] = [{"sequence_id": c.sequence_id, "coarse": plain(c.metrics()), "kinematic": plain(r.metrics())} for c, r in pairs]
+    for kind, result in zip(REFINEMENT_ROWS, (coarse, kin)):
+        for sid, why in result.errors.items():
+            out["errors"][sid] = f"{out['errors'][sid]}; {kind}: {why}" if sid in out["errors"] else f"{kind}: {why}"
+    return out
+
+
+def format_refinement(cmp: dict) -> str:
+    """The ``compare_refinement`` result as one markdown table: a row without and a row with
+    contact refinement (means over the compared sequences)."""
+    lines = [f"contact refinement: {cmp['compared']}/{cmp['with_coarse']} sequences with a coarse trajectory scored in both kinds"]
+    if cmp["compared"]:
+        rows = [[label, *(_fmt(math.nan if cmp["mean"][kind][k] is None else cmp["mean"][kind][k]) for k in METRICS)]
+                for kind, label in REFINEMENT_ROWS.items()]
+        lines += ["", *_markdown(["trajectory"], rows), "",
+                  f"{_protocol(cmp['protocol'], cmp['window'])} against the ground truth's kinematic trajectory; "
+                  f"{cmp['samples']} samples per mesh; means over the compared sequences."]
+    for sid, why in cmp["errors"].items():
+        lines.append(f"not scored: {sid}: {why}")
     return "\n".join(lines)

@@ -188,3 +188,53 @@ def test_compare_physics_scores_tau_phys_beside_tau0(anny, tmp_path):
     assert row["cd_h_phys"] == pytest.approx(0.0, abs=1e-6) and 2.0 < row["cd_o_phys"] < 6.0
     assert cmp["within_tolerance"] is False
     assert "simulation-ready 1/2" in ev.format_physics(cmp) and "NOT within" in ev.format_physics(cmp)
+
+
+def test_compare_refinement_scores_coarse_beside_kinematic(anny, tmp_path, capsys, monkeypatch):
+    """Two sequences, one with a coarse trajectory (tau0) whose object sits 3 cm off the ground
+    truth: only that one is compared; with refinement (kinematic = ground truth) scores 0, without
+    it CD-o is a few cm. The CLI prints one table with both rows; --kind coarse scores tau0 alone."""
+    from hahoi_batch.cli import main
+    from hahoi_batch.export.shard import DatasetWriter
+    from hahoi_batch.synth.motion import SynthSpec, generate
+
+    gt = []
+    for seed in (1, 2):
+        seq = generate(SynthSpec.from_dict({"seed": seed, "motion": "lift", "object": "box", "frames": 8}), anny)
+        seq.source_uri, seq.source_sha256, seq.config_hash, seq.code_version = f"synth://{seed}", "0" * 64, "t", "t"
+        gt.append(seq)
+    pred = copy.deepcopy(gt)
+    coarse = copy.deepcopy(pred[0].trajectories["kinematic"])
+    coarse.kind = "coarse"
+    coarse.object.pos = (coarse.object.pos + np.float32([0.03, 0.0, 0.0])).astype(np.float32)
+    pred[0].trajectories["coarse"] = coarse
+    for name, seqs in (("gt", gt), ("pred", pred)):
+        writer = DatasetWriter.create(tmp_path / name, anny, shard_size=4)
+        with writer.shard(0) as shard:
+            for seq in seqs:
+                shard.add(seq)
+    cmp = ev.compare_refinement(tmp_path / "pred", tmp_path / "gt", samples=2000)
+    assert cmp["with_coarse"] == 1 and cmp["compared"] == 1 and not cmp["errors"]
+    (row,) = cmp["sequences"]
+    assert row["sequence_id"] == pred[0].sequence_id
+    assert 2.0 < row["coarse"]["cd_o"] < 6.0 and row["coarse"]["cd_h"] == pytest.approx(0.0, abs=1e-6)
+    assert all(row["kinematic"][k] == pytest.approx(0.0, abs=1e-6) for k in ("cd_h", "cd_o", "cd_c", "acc_h", "acc_o"))
+    assert cmp["mean"]["coarse"] == row["coarse"] and cmp["mean"]["kinematic"] == row["kinematic"]
+    table = ev.format_refinement(cmp)
+    assert "| without contact refinement (coarse) |" in table and "| with (kinematic) |" in table
+    assert "CD-h [cm]" in table and "Acc-o [cm/frame^2]" in table and "Pen [cm]" in table
+
+    monkeypatch.setattr(ev, "MAX_SCORED_FRAMES", 2)  # the CLI uses 10,000 samples: score 2 frames
+    assert main(["evaluate", str(tmp_path / "pred"), "--gt", str(tmp_path / "gt"), "--refinement"]) == 0
+    out = capsys.readouterr().out
+    assert "contact refinement: 1/1" in out and out.count("| with (kinematic) |") == 1 and "| without contact refinement (coarse) |" in out
+    assert main(["evaluate", str(tmp_path / "pred"), "--gt", str(tmp_path / "gt"), "--refinement", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["compared"] == 1
+    # no sequence of the ground truth has a coarse trajectory: nothing to compare
+    assert main(["evaluate", str(tmp_path / "gt"), "--gt", str(tmp_path / "gt"), "--refinement"]) == 1
+    assert "contact refinement: 0/0" in capsys.readouterr().out
+    # --kind coarse scores tau0; the sequence without one is listed as not scored
+    assert main(["evaluate", str(tmp_path / "pred"), "--gt", str(tmp_path / "gt"), "--kind", "coarse", "--json"]) == 1
+    js = json.loads(capsys.readouterr().out)
+    assert js["kind"] == "coarse" and [s["sequence_id"] for s in js["sequences"]] == [pred[0].sequence_id]
+    assert js["sequences"][0]["cd_o"] > 2.0 and "no 'coarse' trajectory" in js["errors"][pred[1].sequence_id]
