@@ -20,6 +20,7 @@ from hahoi_batch.configbase import Resources, StageConfig, Strict  # noqa: F401 
 from hahoi_batch.corpus import Corpus, output_inside_corpus
 from hahoi_batch.export.config import ExportConfig
 from hahoi_batch.layout import SEQUENCE_ID_PATTERN
+from hahoi_batch.stages.contact_config import ContactConfig
 from hahoi_batch.stages.human_config import HumanConfig
 from hahoi_batch.stages.ingest_config import IngestConfig
 from hahoi_batch.stages.object_config import ObjectConfig
@@ -39,6 +40,7 @@ class Stages(Strict):
     synth: SynthConfig = SynthConfig()
     human: HumanConfig = HumanConfig()
     object: ObjectConfig = ObjectConfig()
+    contact: ContactConfig = ContactConfig()
     physics: PhysicsConfig = PhysicsConfig()
     export: ExportConfig = ExportConfig()
 

@@ -29,6 +29,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("hahoi_batch.bodies",),  # body models
     ("hahoi_batch.perception",),  # detectors, masks, object tracking (and their configs)
     ("hahoi_batch.fitting",),  # the human fit (and its configs)
+    ("hahoi_batch.contact",),  # contact proposals and the interaction optimisation
     ("hahoi_batch.synth",),  # synthetic motions and rendered benchmark videos
     ("hahoi_batch.stages",),  # the per-sequence stages and their configs
     ("hahoi_batch.dataset",),  # the dataset reader

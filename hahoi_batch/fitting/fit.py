@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from hahoi_batch.fitting.config import FitConfig
-from hahoi_batch.fitting.skeleton import BODY_POINTS, POINT, Skeleton, _axis_angle_to_matrix
+from hahoi_batch.fitting.skeleton import BODY_POINTS, POINT, Skeleton, axis_angle_to_matrix
 from hahoi_batch.geometry import rotations as rot
 from hahoi_batch.geometry.metrics import similarity_transform
 from hahoi_batch.perception.mediapipe import SequenceKeypoints
@@ -279,7 +279,7 @@ def fit_sequence(kp: SequenceKeypoints, intrinsics: np.ndarray, skeleton: Skelet
         return torch.stack([k[..., 0] * x[..., 0] / z + k[..., 2], k[..., 1] * x[..., 1] / z + k[..., 3]], -1)
 
     def loss_terms(torso_only: bool, use_2d: bool = True):
-        out = skeleton.forward(skeleton.clamp_shape(shape), root_t, _axis_angle_to_matrix(root_aa), pose * dof_mask)
+        out = skeleton.forward(skeleton.clamp_shape(shape), root_t, axis_angle_to_matrix(root_aa), pose * dof_mask)
         terms = {}
         cam_body = to_cam(out.body)
         wb = bc * torso_mask if torso_only else bc
@@ -340,7 +340,7 @@ def fit_sequence(kp: SequenceKeypoints, intrinsics: np.ndarray, skeleton: Skelet
         reproj = np.array([np.median(err[t, confident[t]]) if confident[t].any() else np.nan for t in range(T)])
         c = lambda x: x.detach().cpu().numpy().astype(np.float64)  # noqa: E731
         return HumanFit(
-            shape=np.clip(c(shape), skeleton.shape_low, skeleton.shape_high), root_pos=c(root_t), root_rot=c(_axis_angle_to_matrix(root_aa)),
+            shape=np.clip(c(shape), skeleton.shape_low, skeleton.shape_high), root_pos=c(root_t), root_rot=c(axis_angle_to_matrix(root_aa)),
             pose=c(pose * dof_mask), joints=c(out.joints), body_points=c(out.body), hand_points=c(out.hands),
             reproj_px=reproj, observed=present, seconds=time.perf_counter() - t_start,
         )
@@ -352,7 +352,7 @@ def fit_sequence(kp: SequenceKeypoints, intrinsics: np.ndarray, skeleton: Skelet
     run([root_aa, root_t], it1, True, "stage 1 (root)")
     if frame3d.any():  # 3D landmarks: a limb IK start (2D-only inputs start at the rest pose)
         with torch.no_grad():
-            init_pose = _limb_ik(skeleton, shape.detach(), root_t.detach(), _axis_angle_to_matrix(root_aa.detach()),
+            init_pose = _limb_ik(skeleton, shape.detach(), root_t.detach(), axis_angle_to_matrix(root_aa.detach()),
                                  pose.detach().cpu().numpy().astype(np.float64), np.einsum("tnj,tji->tni", body3d, Rm))
             pose.copy_(tt(_fill_gaps(init_pose, frame3d)))  # frames without 3D landmarks start in between
         run([root_aa, pose], config.ik_iterations, False, "stage 1b (pose on 3D landmarks)", use_2d=False)

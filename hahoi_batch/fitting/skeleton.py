@@ -29,7 +29,7 @@ POINT = {name: k for k, name in enumerate(FIT_LANDMARKS)}
 """MediaPipe landmark name -> index into the modelled body points (``BODY_POINTS`` order)."""
 
 
-def _axis_angle_to_matrix(aa: torch.Tensor) -> torch.Tensor:
+def axis_angle_to_matrix(aa: torch.Tensor) -> torch.Tensor:
     """(..., 3) axis-angle [rad] -> (..., 3, 3) rotation matrices (Rodrigues, smooth at 0)."""
     theta2 = (aa * aa).sum(-1, keepdim=True)
     theta = torch.sqrt(theta2 + 1e-12)
@@ -151,7 +151,7 @@ class Skeleton:
         rest_j, rest_b, rest_tips = self.rest(shape)
         offsets = rest_j - rest_j[torch.as_tensor(np.maximum(self.parents, 0), device=self.device)]
         local = torch.eye(3, dtype=self.dtype, device=self.device).repeat(T, J, 1, 1)
-        local = local.index_copy(1, torch.as_tensor(self.fitted, device=self.device), _axis_angle_to_matrix(pose))
+        local = local.index_copy(1, torch.as_tensor(self.fitted, device=self.device), axis_angle_to_matrix(pose))
         # One tree level at a time: G_c = G_p L_c, x_c = x_p + G_p (rest_c - rest_p).
         Gs, Xs = [root_rot[:, None]], [root_pos[:, None]]
         for bones, parents in self._levels:

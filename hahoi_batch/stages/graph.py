@@ -7,7 +7,7 @@ A new stage is a module with its config and its ``Stage`` declaration, a field f
 
 from __future__ import annotations
 
-from hahoi_batch.stages import human, ingest, kinematic, object as object_stage, synth
+from hahoi_batch.stages import contact, human, ingest, kinematic, object as object_stage, synth
 from hahoi_batch.stages.base import Stage, check_graph
 from hahoi_batch.stages.physics import stage as physics
 
@@ -17,6 +17,7 @@ GRAPH: tuple[Stage, ...] = (
     human.STAGE,  # videos: the human anchor
     object_stage.STAGE,  # videos: the object, relative to the human
     kinematic.STAGE,  # videos: tau0
+    contact.STAGE,  # videos: tau*, contact-refined (tau0 kept as the coarse trajectory)
     physics.STAGE,  # tau_phys, batched across sequences
 )
 check_graph(GRAPH)

@@ -16,7 +16,7 @@ PRECOMPUTED: dict[str, tuple[str, str]] = {
     "masks": ("object", "sidecar"),  # object masks (perception.object_masks)
     "depth": ("object", "sidecar"),  # relative depth maps (fitting.depth)
     "object_poses": ("object", "sidecar"),  # camera_from_object poses (perception.precomputed_object)
-    "contacts": ("contact", "sidecar"),  # read by no stage of this version
+    "contacts": ("contact", "contacts_file"),  # InteractVLM-style contacts (perception.precomputed_contacts)
 }
 """``precomputed`` key -> (stage, argument of the stage's entry point, or "sidecar": the stage
 reads it from the sidecar it is given)."""

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from hahoi_batch.fitting.fit import _axis_angle_to_matrix
+from hahoi_batch.fitting.fit import axis_angle_to_matrix
 from hahoi_batch.fitting.metrics import human_metrics, main_joint_indices
 from hahoi_batch.fitting.skeleton import POINT, Skeleton
 from hahoi_batch.fitting.world import FOOT_POINTS, WorldConfig, estimate_world
@@ -27,7 +27,7 @@ def skeleton(anny):
 def test_axis_angle_matches_rotations_module():
     aa = np.random.default_rng(0).normal(0, 1.0, (50, 3))
     aa[0] = 0.0
-    ours = _axis_angle_to_matrix(torch.tensor(aa)).numpy()
+    ours = axis_angle_to_matrix(torch.tensor(aa)).numpy()
     assert np.abs(ours - rot.to_matrix(rot.from_axis_angle(aa))).max() < 1e-9
 
 

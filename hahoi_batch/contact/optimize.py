@@ -1,0 +1,323 @@
+"""The seed paper's four-stage interaction optimisation: tau0 + contact proposals -> tau*.
+
+1. **depth**: each frame's object position slides along its viewing ray (the coordinate a
+   monocular tracker knows least), the human fixed; nearest-neighbour contact, penetration,
+   temporal smoothness.
+2. **object pose**: the object's full 6-DoF pose per frame, the human anchored; plus an image
+   anchor that keeps the object where the camera saw it (its move across the image costs, its
+   move along the ray does not).
+3. **joint**: object pose, the arms' joints (upper arm, forearm, wrist) and the hand pose (PCA
+   coefficients) together; contact is now the object's signed distance of the body contact
+   vertices; the refined joints stay near tau0's (the keypoint fit is the human anchor).
+4. **hands**: wrists and hand pose with the object fixed: SDF contact, coverage of the object's
+   contact points, penetration, repulsion of hand vertices outside the contact set and the hand
+   PCA prior.
+
+Every iteration count, learning rate and weight is a field of ``stages.contact_config``; the
+paper's appendix gives the defaults. Every frame is optimised at once (tensors (T, ...)); Adam
+normalises each frame's parameters on its own. Contact terms act on the frames of each
+interaction segment, penetration on every frame, on the body vertices that come within
+``penetration_band_m`` of the object in some tau0 frame (the body model's own posed vertices at
+tau0; the arms' and hands' vertices move with the refined joints, ``contact.posing``).
+
+Shapes: T frames, F free joints, K PCA components.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from hahoi_batch.contact import losses
+from hahoi_batch.contact.posing import BodyPosing, with_local_rotations
+from hahoi_batch.contact.proposals import HAND_REGIONS, Proposals, body_regions, to_object_frame
+from hahoi_batch.fitting.skeleton import axis_angle_to_matrix
+from hahoi_batch.geometry import rotations as rot
+from hahoi_batch.structures import ObjectTrack, Trajectory, replace
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RefineReport:
+    """losses: stage name -> (first, last) total loss; seconds: stage name -> wall time [s];
+    vertices: body vertices in the penetration term, of which ``moving`` follow the refined joints."""
+
+    losses: dict = field(default_factory=dict)
+    seconds: dict = field(default_factory=dict)
+    vertices: int = 0
+    moving: int = 0
+
+
+def _device(name: str) -> torch.device:
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        log.warning("contact: %s requested but no GPU is visible; optimising on the CPU", name)
+        return torch.device("cpu")
+    return torch.device(name)
+
+
+def _camera_centres(traj: Trajectory) -> np.ndarray:
+    E = traj.camera.world_to_camera.astype(np.float64)
+    return -np.einsum("tji,tj->ti", E[:, :, :3], E[:, :, 3])
+
+
+def _band_vertices(body, traj: Trajectory, sdf, band: float, limit: int) -> np.ndarray:
+    """Body vertices within ``band`` [m] of the object in some frame of tau0; at most ``limit``,
+    the deepest (smallest signed distance over the clip) first."""
+    b = traj.body
+    nearest = None
+    for s in range(0, traj.num_frames, 32):
+        sl = slice(s, min(traj.num_frames, s + 32))
+        v = body.forward(b.shape, b.root_pos[sl], b.joint_rot[sl], with_vertices=True).vertices
+        d = sdf.query_reference(to_object_frame(v, traj, sl)).min(0)
+        nearest = d if nearest is None else np.minimum(nearest, d)
+    near = np.flatnonzero(nearest < band)
+    return np.sort(near[np.argsort(nearest[near], kind="stable")[:limit]])
+
+
+class _Scene:
+    """Everything the four stages share: constants of tau0 and the free parameters' layout."""
+
+    def __init__(self, body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, config, device):
+        self.body, self.traj, self.config = body, traj, config
+        self.device = device
+        t = lambda a: torch.as_tensor(np.asarray(a, np.float32), device=device)  # noqa: E731
+        T = traj.num_frames
+        self.sdf = sdf
+        self.p0 = t(traj.object.pos)
+        self.R0 = t(rot.to_matrix(rot.normalize(traj.object.quat.astype(np.float64))))
+        ray = traj.object.pos.astype(np.float64) - _camera_centres(traj)
+        self.ray = t(ray / np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-9))
+        step = max(1, len(mesh.vertices) // 64)
+        self.anchor_points = t(np.asarray(mesh.vertices, np.float64)[::step])  # (A, 3) object frame
+
+        # Free joints: the arms (upper arm, forearm, wrist per side), then the fingers of each hand.
+        rig = body.fit_rig()
+        self.arms = np.concatenate([rig.upper_arms, rig.forearms]).astype(np.int64)
+        self.wrists = np.asarray(rig.hand_joints[:, 0], np.int64)
+        self.priors = priors
+        fingers = [np.asarray(p.joints, np.int64) for p in priors]
+        self.free = np.concatenate([self.arms, self.wrists, *fingers])
+        self.n_arm, self.n_wrist = len(self.arms), len(self.wrists)
+        self.finger_slices = []
+        at = self.n_arm + self.n_wrist
+        for f in fingers:
+            self.finger_slices.append(slice(at, at + len(f)))
+            at += len(f)
+
+        # Body vertices: contact sets, hands, and everything near the object at tau0.
+        regions = body_regions(body)
+        hands = np.concatenate([regions[r][:: max(1, len(regions[r]) // 80)] for r in HAND_REGIONS if r in regions])
+        contact = np.concatenate([s.body_vertices for s in proposals.segments]) if proposals.segments else np.zeros(0, np.int64)
+        band = _band_vertices(body, traj, sdf, config.penetration_band_m, config.penetration_vertices)
+        ids = np.unique(np.concatenate([band, hands, contact]).astype(np.int64))
+        self.ids = ids
+        col = {int(v): k for k, v in enumerate(ids)}
+        self.band_cols = torch.as_tensor([col[int(v)] for v in band], dtype=torch.long, device=device)
+        self.hand_cols = torch.as_tensor([col[int(v)] for v in hands], dtype=torch.long, device=device)
+        in_contact = np.zeros(len(ids), bool)
+        in_contact[[col[int(v)] for v in contact]] = True
+        self.non_contact_hand_cols = torch.as_tensor([col[int(v)] for v in hands if not in_contact[col[int(v)]]], dtype=torch.long, device=device)
+
+        # Which vertices follow the free joints: those skinned to a joint at or below one.
+        parents = np.asarray(body.parents)
+        moved = np.zeros(len(parents), bool)
+        moved[self.free] = True
+        for j in range(1, len(parents)):
+            moved[j] |= moved[parents[j]]
+        b = traj.body
+        rest = body.rest(b.shape)
+        moving = moved[rest.skin_indices[ids]].any(1)
+        v0 = np.empty((T, len(ids), 3), np.float32)
+        for s in range(0, T, 32):
+            sl = slice(s, min(T, s + 32))
+            v0[sl] = body.forward(b.shape, b.root_pos[sl], b.joint_rot[sl], with_vertices=True).vertices[:, ids]
+        self.v0 = t(v0)
+        self.moving_cols = torch.as_tensor(np.flatnonzero(moving), dtype=torch.long, device=device)
+        self.posing = BodyPosing(body, traj.body, self.free, ids[moving], device=device, vertices0=v0[:, moving])
+        self.finger_aa0 = [self._aa(self.posing.free_local0[:, sl]) for sl in self.finger_slices]
+        self.coeffs0 = [torch.as_tensor(p.encode(a.cpu().numpy()), dtype=torch.float32, device=device)
+                        for p, a in zip(priors, self.finger_aa0)]
+
+        # The object moves where contacts say so: 1 on a segment's frames, fading linearly to 0 over
+        # ``blend_frames`` around it; elsewhere tau0's tracked pose stands.
+        inside = proposals.frames(T)
+        gap = np.full(T, np.inf)
+        for k in np.flatnonzero(inside):
+            gap = np.minimum(gap, np.abs(np.arange(T) - k))
+        self.reach = t(np.clip(1.0 - gap / max(1, config.blend_frames + 1), 0.0, 1.0))
+
+        # Contact segments as index tensors into the vertex table.
+        self.segments = []
+        for s in proposals.segments:
+            cols = torch.as_tensor([col[int(v)] for v in s.body_vertices], dtype=torch.long, device=device)
+            self.segments.append((slice(s.start, s.end), cols, t(s.object_points)))
+
+    @staticmethod
+    def _aa(local: torch.Tensor) -> torch.Tensor:
+        q = rot.normalize(rot.from_matrix(local.detach().cpu().numpy().astype(np.float64)))
+        return torch.as_tensor(rot.to_axis_angle(q), dtype=torch.float32, device=local.device)
+
+    # --- the pieces every stage evaluates -------------------------------------------------------
+
+    def pose(self, trans: torch.Tensor, omega: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Object (positions (T, 3), rotations (T, 3, 3)) for per-frame offsets, faded out away from the segments."""
+        return self.p0 + self.reach[:, None] * trans, self.R0 @ axis_angle_to_matrix(self.reach[:, None] * omega)
+
+    def body_vertices(self, arm_aa, wrist_aa, coeffs) -> tuple[torch.Tensor, torch.Tensor]:
+        """(vertices (T, N, 3), joints (T, J, 3)) with arm / wrist turns (T, F', 3) and hand PCA coefficients."""
+        local = [self.posing.rotations(arm_aa, slice(0, self.n_arm)),
+                 self.posing.rotations(wrist_aa, slice(self.n_arm, self.n_arm + self.n_wrist))]
+        for prior, sl, aa0, c, c0 in zip(self.priors, self.finger_slices, self.finger_aa0, coeffs, self.coeffs0):
+            aa = aa0 + prior.decode(c) - prior.decode(c0)
+            local.append(axis_angle_to_matrix(aa))
+        moved, joints = self.posing.forward(torch.cat(local, 1))
+        v = self.v0.index_copy(1, self.moving_cols, moved)
+        return v, joints
+
+    def local_rotations(self, arm_aa, wrist_aa, coeffs) -> np.ndarray:
+        """(T, F, 3, 3) final local rotations of the free joints."""
+        with torch.no_grad():
+            local = [self.posing.rotations(arm_aa, slice(0, self.n_arm)),
+                     self.posing.rotations(wrist_aa, slice(self.n_arm, self.n_arm + self.n_wrist))]
+            for prior, aa0, c, c0 in zip(self.priors, self.finger_aa0, coeffs, self.coeffs0):
+                local.append(axis_angle_to_matrix(aa0 + prior.decode(c) - prior.decode(c0)))
+            return torch.cat(local, 1).cpu().numpy()
+
+    def in_object(self, v: torch.Tensor, p: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
+        """World points (T, N, 3) -> object frame."""
+        return ((v - p[:, None]) @ R)  # row vectors: (R^T (v - p))^T = (v - p)^T R
+
+    def contact_nn(self, v, p, R) -> torch.Tensor:
+        total = v.new_zeros(())
+        for sl, cols, pts in self.segments:
+            obj = pts[None] @ R[sl].transpose(-1, -2) + p[sl][:, None]
+            total = total + losses.chamfer_contact(v[sl][:, cols], obj)
+        return total
+
+    def contact_sdf(self, v, p, R) -> torch.Tensor:
+        total = v.new_zeros(())
+        for sl, cols, _ in self.segments:
+            total = total + losses.sdf_contact(self.sdf.query(self.in_object(v[sl][:, cols], p[sl], R[sl])))
+        return total
+
+    def coverage(self, v, p, R) -> torch.Tensor:
+        total = v.new_zeros(())
+        for sl, _, pts in self.segments:
+            obj = pts[None] @ R[sl].transpose(-1, -2) + p[sl][:, None]
+            total = total + losses.coverage(obj, v[sl][:, self.hand_cols])
+        return total
+
+    def penetration(self, v, p, R) -> torch.Tensor:
+        return losses.penetration(self.sdf.query(self.in_object(v[:, self.band_cols], p, R)))
+
+    def anchor(self, p, R) -> torch.Tensor:
+        x = self.anchor_points[None] @ R.transpose(-1, -2) + p[:, None]
+        x0 = self.anchor_points[None] @ self.R0.transpose(-1, -2) + self.p0[:, None]
+        return losses.image_plane(x - x0, self.ray)
+
+
+def _adam(groups, iterations: int, closure, name: str, report: RefineReport) -> None:
+    """Run Adam on ``groups`` (torch param groups) for ``iterations``; ``closure()`` -> loss."""
+    t0 = time.perf_counter()
+    opt = torch.optim.Adam(groups)
+    first = last = None
+    for _ in range(iterations):
+        opt.zero_grad(set_to_none=True)
+        loss = closure()
+        loss.backward()
+        opt.step()
+        last = float(loss.detach())
+        first = last if first is None else first
+    report.losses[name] = (first, last)
+    report.seconds[name] = time.perf_counter() - t0
+
+
+def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, config) -> tuple[Trajectory, RefineReport]:
+    """tau* from tau0 (``traj``, kind kinematic) and the proposals; ``config``: a
+    ``stages.contact_config.ContactConfig``; ``sdf``: the object's ``SDFGrid``; ``priors``: the
+    (left, right) ``bodies.hand_prior.HandPrior``. Returns the refined trajectory (object poses,
+    arm / wrist / finger rotations; everything else as tau0's) and the report."""
+    device = _device(config.device)
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    report = RefineReport()
+    T = traj.num_frames
+    if not proposals.segments or T < 1:
+        return traj, report
+    sdf = sdf.to(device) if hasattr(sdf, "to") else sdf
+    scene = _Scene(body, traj, mesh, proposals, sdf, priors, config, device)
+    report.vertices, report.moving = len(scene.ids), int(len(scene.moving_cols))
+    z = lambda *shape: torch.zeros(*shape, device=device, requires_grad=True)  # noqa: E731
+    v_fixed = scene.v0
+    R_fixed = scene.R0
+
+    # 1. depth along the viewing ray.
+    c = config.depth
+    depth = z(T)
+
+    def stage1():
+        p = scene.p0 + (scene.reach * depth)[:, None] * scene.ray
+        return (c.w_contact * scene.contact_nn(v_fixed, p, R_fixed) + c.w_penetration * scene.penetration(v_fixed, p, R_fixed)
+                + c.w_temporal * losses.temporal(p))
+
+    _adam([{"params": [depth], "lr": c.lr}], c.iterations, stage1, "depth", report)
+
+    # 2. full object pose, the human anchored.
+    c = config.object_pose
+    trans = ((scene.reach * depth.detach())[:, None] * scene.ray).clone().requires_grad_(True)
+    omega = z(T, 3)
+
+    def stage2():
+        p, R = scene.pose(trans, omega)
+        return (c.w_contact * scene.contact_nn(v_fixed, p, R) + c.w_penetration * scene.penetration(v_fixed, p, R)
+                + c.w_temporal_trans * losses.temporal(p) + c.w_temporal_rot * losses.temporal(R) + c.w_anchor * scene.anchor(p, R))
+
+    _adam([{"params": [trans], "lr": c.lr_trans}, {"params": [omega], "lr": c.lr_rot}], c.iterations, stage2, "object_pose", report)
+
+    # 3. object, arms and hands together.
+    c = config.joint
+    arm_aa, wrist_aa = z(T, scene.n_arm, 3), z(T, scene.n_wrist, 3)
+    coeffs = [c0.clone().requires_grad_(True) for c0 in scene.coeffs0]
+    watched = torch.as_tensor(np.concatenate([scene.arms, scene.wrists]), device=device)
+    j0 = torch.as_tensor(traj.body.joint_pos, dtype=torch.float32, device=device)[:, watched]
+
+    def stage3():
+        p, R = scene.pose(trans, omega)
+        v, joints = scene.body_vertices(arm_aa, wrist_aa, coeffs)
+        jw = joints[:, watched]
+        return (c.w_contact * scene.contact_sdf(v, p, R) + c.w_penetration * scene.penetration(v, p, R)
+                + c.w_temporal_trans * losses.temporal(p) + c.w_temporal_rot * losses.temporal(R) + c.w_anchor * scene.anchor(p, R)
+                + c.w_body_anchor * ((jw - j0) ** 2).sum(-1).mean() + c.w_body_temporal * losses.temporal(jw))
+
+    _adam([{"params": [trans], "lr": c.lr_trans}, {"params": [omega], "lr": c.lr_rot},
+           {"params": [arm_aa, wrist_aa, *coeffs], "lr": c.lr_body}], c.iterations, stage3, "joint", report)
+
+    # 4. hands and wrists, the object fixed.
+    c = config.hands
+    with torch.no_grad():
+        p_fixed, R_obj = scene.pose(trans, omega)
+    stdev = [torch.as_tensor(np.asarray(pr.stdev, np.float32), device=device) for pr in priors]
+
+    def stage4():
+        v, _ = scene.body_vertices(arm_aa, wrist_aa, coeffs)
+        loss = (c.w_contact * scene.contact_sdf(v, p_fixed, R_obj) + c.w_coverage * scene.coverage(v, p_fixed, R_obj)
+                + c.w_penetration * scene.penetration(v, p_fixed, R_obj)
+                + c.w_temporal * (losses.temporal(wrist_aa) + sum(losses.temporal(k) for k in coeffs)))
+        if len(scene.non_contact_hand_cols):
+            loss = loss + c.w_repulsion * losses.repulsion(sdf.query(scene.in_object(v[:, scene.non_contact_hand_cols], p_fixed, R_obj)),
+                                                           c.repulsion_m)
+        return loss + c.w_pca * sum(losses.pca_prior(k, s) for k, s in zip(coeffs, stdev))
+
+    _adam([{"params": [wrist_aa, *coeffs], "lr": c.lr}], c.iterations, stage4, "hands", report)
+
+    # tau*: the refined object poses and joint rotations, everything else as tau0's.
+    local = scene.local_rotations(arm_aa, wrist_aa, coeffs)
+    new_body = with_local_rotations(traj.body, body, scene.free, local)
+    quat = rot.normalize(rot.from_matrix(R_obj.cpu().numpy().astype(np.float64))).astype(np.float32)
+    new_obj = ObjectTrack(pos=p_fixed.cpu().numpy().astype(np.float32), quat=quat, health=traj.object.health, mode=traj.object.mode)
+    return replace(traj, body=new_body, object=new_obj), report

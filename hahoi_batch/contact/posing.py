@@ -1,0 +1,123 @@
+"""Differentiable posing of a few body vertices when a few joints turn: the part of the body model
+the contact optimisation moves (arms, wrists, fingers), in torch, batched over frames.
+
+Everything else of the body stays at tau0. Forward kinematics is re-run only for the joints below
+the free ones (``x_c = x_p + G_p (rest_c - rest_p)``, ``G_c = G_p L_c``, the convention of
+``bodies.base``), and the chosen vertices are skinned with the rest body's linear blend skinning
+(``v = sum_k w_k (G_k (v_rest - rest_k) + x_k)``). The body model's own vertices can differ from
+that blend by a few millimetres (Anny skins with more influences than ``RestBody`` keeps), so the
+difference at tau0 is added back as a constant: at tau0 the posed vertices are the model's exactly,
+and a small turn moves them as the blend does.
+
+Shapes: T frames, J joints, F free joints, N posed vertices, K skinning influences.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from hahoi_batch.fitting.skeleton import axis_angle_to_matrix
+from hahoi_batch.geometry import rotations as rot
+from hahoi_batch.structures import BodyTrack
+
+
+def matrix_to_axis_angle(m: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) rotation matrices -> (..., 3) axis-angle [rad] (through quaternions, numpy)."""
+    q = rot.from_matrix(m.detach().cpu().numpy().astype(np.float64))
+    return torch.as_tensor(rot.to_axis_angle(q), dtype=m.dtype, device=m.device)
+
+
+class BodyPosing:
+    """Posed positions of ``vertices`` (and of every joint) with new local rotations of ``free``.
+
+    body: the ``BodyModel``; track: tau0's ``BodyTrack`` (T frames); free: (F,) joint indices whose
+    local rotation the caller sets; vertices: (N,) vertex indices to pose; rest_vertices0: (T, N, 3)
+    the body model's posed vertices at tau0 (None: computed here).
+    """
+
+    def __init__(self, body, track: BodyTrack, free, vertices, device="cpu", dtype=torch.float32,
+                 vertices0: np.ndarray | None = None):
+        self.device, self.dtype = torch.device(device), dtype
+        self.free = np.asarray(free, np.int64)
+        self.vertices = np.asarray(vertices, np.int64)
+        parents = np.asarray(body.parents)
+        J = len(parents)
+        rest = body.rest(track.shape)
+        t = lambda a: torch.as_tensor(np.asarray(a), dtype=dtype, device=self.device)  # noqa: E731
+
+        posed = body.forward(track.shape, track.root_pos, track.joint_rot, with_vertices=vertices0 is None)
+        world = rot.to_matrix(posed.joint_world_quat.astype(np.float64))
+        self.world0 = t(world)  # (T, J, 3, 3)
+        self.joints0 = t(posed.joints)  # (T, J, 3)
+        self.local0 = t(rot.to_matrix(rot.normalize(track.joint_rot.astype(np.float64))))  # (T, J, 3, 3)
+        self.free_local0 = self.local0[:, self.free]  # (T, F, 3, 3)
+
+        # The joints whose frames change: the free ones and everything below them, by tree level.
+        moved = np.zeros(J, bool)
+        moved[self.free] = True
+        for j in range(1, J):
+            moved[j] |= moved[parents[j]]
+        depth = np.zeros(J, np.int64)
+        for j in range(1, J):
+            depth[j] = depth[parents[j]] + 1
+        slot = {int(j): k for k, j in enumerate(self.free)}
+        self._levels = []
+        for d in np.unique(depth[moved]):
+            c = np.flatnonzero(moved & (depth == d))
+            is_free = np.array([int(j) in slot for j in c])
+            self._levels.append((torch.as_tensor(c, device=self.device), torch.as_tensor(parents[c], device=self.device),
+                                 torch.as_tensor([slot.get(int(j), -1) for j in c], device=self.device), bool(is_free.any()),
+                                 torch.as_tensor(is_free, device=self.device)))
+        offsets = rest.joints - rest.joints[np.maximum(parents, 0)]
+        self._offsets = t(offsets)  # (J, 3)
+
+        # Linear blend skinning as two dense products: v = (sum_j W_nj G_j) v_rest + sum_j W_nj (x_j - G_j rest_j)
+        # over the joints that skin these vertices (a few dozen), instead of a gather per influence.
+        idx, w = rest.skin_indices[self.vertices], rest.skin_weights[self.vertices]  # (N, K)
+        used = np.unique(idx)
+        dense = np.zeros((len(self.vertices), len(used)), np.float32)
+        np.add.at(dense, (np.arange(len(self.vertices))[:, None].repeat(idx.shape[1], 1), np.searchsorted(used, idx)), w)
+        self._skin_joints = torch.as_tensor(used, dtype=torch.long, device=self.device)
+        self._skin_w = t(dense)  # (N, U)
+        self._rest_v = t(rest.vertices[self.vertices])  # (N, 3)
+        self._rest_j = t(rest.joints[used])  # (U, 3)
+        v0 = posed.vertices[:, self.vertices] if vertices0 is None else vertices0
+        with torch.no_grad():
+            blend0 = self._skin(self.world0, self.joints0)
+        self._residual = t(v0) - blend0  # the model's own skinning minus the blend, at tau0
+
+    def _skin(self, world: torch.Tensor, joints: torch.Tensor) -> torch.Tensor:
+        G = world[:, self._skin_joints]  # (T, U, 3, 3)
+        c = joints[:, self._skin_joints] - (G @ self._rest_j[..., None])[..., 0]  # (T, U, 3)
+        M = (self._skin_w @ G.reshape(G.shape[0], G.shape[1], 9)).reshape(G.shape[0], -1, 3, 3)  # (T, N, 3, 3)
+        return (M @ self._rest_v[..., None])[..., 0] + self._skin_w @ c
+
+    def forward(self, free_local: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """free_local: (T, F, 3, 3) local rotations of the free joints -> (vertices (T, N, 3) [m],
+        joints (T, J, 3) [m]), differentiable in ``free_local``."""
+        world, joints = self.world0.clone(), self.joints0.clone()
+        for c, p, k, any_free, is_free in self._levels:
+            local = self.local0[:, c]
+            if any_free:
+                local = torch.where(is_free[None, :, None, None], free_local[:, k.clamp(min=0)], local)
+            Gp = world[:, p]
+            world[:, c] = Gp @ local
+            joints[:, c] = joints[:, p] + (Gp @ self._offsets[c][None, ..., None])[..., 0]
+        return self._skin(world, joints) + self._residual, joints
+
+    def rotations(self, axis_angle: torch.Tensor, free: slice = slice(None)) -> torch.Tensor:
+        """(T, F', 3) axis-angle turns [rad] of the free joints ``free`` applied after tau0's local
+        rotations -> (T, F', 3, 3)."""
+        return self.free_local0[:, free] @ axis_angle_to_matrix(axis_angle)
+
+
+def with_local_rotations(track: BodyTrack, body, free, local: np.ndarray) -> BodyTrack:
+    """tau0's ``BodyTrack`` with new local rotations (T, F, 3, 3) of the joints ``free``; joint
+    positions and hand points by the body model's forward kinematics."""
+    q = track.joint_rot.astype(np.float64).copy()
+    q[:, np.asarray(free, np.int64)] = rot.normalize(rot.from_matrix(np.asarray(local, np.float64)))
+    q = rot.normalize(q).astype(np.float32)
+    posed = body.forward(track.shape, track.root_pos, q)
+    return BodyTrack(shape=track.shape, root_pos=track.root_pos, root_quat=q[:, 0].copy(), joint_rot=q,
+                     joint_pos=posed.joints, hand_pos=posed.hand_pos)
