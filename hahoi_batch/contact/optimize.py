@@ -41,6 +41,8 @@ from hahoi_batch.structures import ObjectTrack, Trajectory, replace
 
 log = logging.getLogger(__name__)
 
+CM = losses.CM2 ** 0.5  # positions enter the temporal terms in centimetres
+
 
 @dataclass
 class RefineReport:
@@ -77,6 +79,11 @@ def _band_vertices(body, traj: Trajectory, sdf, band: float, limit: int) -> np.n
         nearest = d if nearest is None else np.minimum(nearest, d)
     near = np.flatnonzero(nearest < band)
     return np.sort(near[np.argsort(nearest[near], kind="stable")[:limit]])
+
+
+def _to_world(points: torch.Tensor, p: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
+    """Object-frame points (M, 3) at poses p (T, 3), R (T, 3, 3) -> world (T, M, 3)."""
+    return (R[:, None] * points[None, :, None, :]).sum(-1) + p[:, None]
 
 
 class _Scene:
@@ -190,12 +197,12 @@ class _Scene:
 
     def in_object(self, v: torch.Tensor, p: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
         """World points (T, N, 3) -> object frame."""
-        return ((v - p[:, None]) @ R)  # row vectors: (R^T (v - p))^T = (v - p)^T R
+        return ((v - p[:, None])[..., :, None] * R[:, None]).sum(-2)  # R^T (v - p), as multiply-adds (3x3 matmuls are slow on the CPU)
 
     def contact_nn(self, v, p, R) -> torch.Tensor:
         total = v.new_zeros(())
         for sl, cols, pts in self.segments:
-            obj = pts[None] @ R[sl].transpose(-1, -2) + p[sl][:, None]
+            obj = _to_world(pts, p[sl], R[sl])
             total = total + losses.chamfer_contact(v[sl][:, cols], obj)
         return total
 
@@ -208,7 +215,7 @@ class _Scene:
     def coverage(self, v, p, R) -> torch.Tensor:
         total = v.new_zeros(())
         for sl, _, pts in self.segments:
-            obj = pts[None] @ R[sl].transpose(-1, -2) + p[sl][:, None]
+            obj = _to_world(pts, p[sl], R[sl])
             total = total + losses.coverage(obj, v[sl][:, self.hand_cols])
         return total
 
@@ -216,8 +223,8 @@ class _Scene:
         return losses.penetration(self.sdf.query(self.in_object(v[:, self.band_cols], p, R)))
 
     def anchor(self, p, R) -> torch.Tensor:
-        x = self.anchor_points[None] @ R.transpose(-1, -2) + p[:, None]
-        x0 = self.anchor_points[None] @ self.R0.transpose(-1, -2) + self.p0[:, None]
+        x = _to_world(self.anchor_points, p, R)
+        x0 = _to_world(self.anchor_points, self.p0, self.R0)
         return losses.image_plane(x - x0, self.ray)
 
 
@@ -263,7 +270,7 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
     def stage1():
         p = scene.p0 + (scene.reach * depth)[:, None] * scene.ray
         return (c.w_contact * scene.contact_nn(v_fixed, p, R_fixed) + c.w_penetration * scene.penetration(v_fixed, p, R_fixed)
-                + c.w_temporal * losses.temporal(p))
+                + c.w_temporal * losses.temporal(p, CM))
 
     _adam([{"params": [depth], "lr": c.lr}], c.iterations, stage1, "depth", report)
 
@@ -275,7 +282,7 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
     def stage2():
         p, R = scene.pose(trans, omega)
         return (c.w_contact * scene.contact_nn(v_fixed, p, R) + c.w_penetration * scene.penetration(v_fixed, p, R)
-                + c.w_temporal_trans * losses.temporal(p) + c.w_temporal_rot * losses.temporal(R) + c.w_anchor * scene.anchor(p, R))
+                + c.w_temporal_trans * losses.temporal(p, CM) + c.w_temporal_rot * losses.temporal(R) + c.w_anchor * scene.anchor(p, R))
 
     _adam([{"params": [trans], "lr": c.lr_trans}, {"params": [omega], "lr": c.lr_rot}], c.iterations, stage2, "object_pose", report)
 
@@ -291,8 +298,8 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
         v, joints = scene.body_vertices(arm_aa, wrist_aa, coeffs)
         jw = joints[:, watched]
         return (c.w_contact * scene.contact_sdf(v, p, R) + c.w_penetration * scene.penetration(v, p, R)
-                + c.w_temporal_trans * losses.temporal(p) + c.w_temporal_rot * losses.temporal(R) + c.w_anchor * scene.anchor(p, R)
-                + c.w_body_anchor * ((jw - j0) ** 2).sum(-1).mean() + c.w_body_temporal * losses.temporal(jw))
+                + c.w_temporal_trans * losses.temporal(p, CM) + c.w_temporal_rot * losses.temporal(R) + c.w_anchor * scene.anchor(p, R)
+                + c.w_body_anchor * losses.CM2 * ((jw - j0) ** 2).sum(-1).mean() + c.w_body_temporal * losses.temporal(jw, CM))
 
     _adam([{"params": [trans], "lr": c.lr_trans}, {"params": [omega], "lr": c.lr_rot},
            {"params": [arm_aa, wrist_aa, *coeffs], "lr": c.lr_body}], c.iterations, stage3, "joint", report)

@@ -22,6 +22,17 @@ from hahoi_batch.geometry import rotations as rot
 from hahoi_batch.structures import BodyTrack
 
 
+def _mm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Products of many 3x3 matrices (..., 3, 3) @ (..., 3, 3), as broadcast multiply-adds: on the
+    CPU a batched matmul of 3x3 blocks costs far more than the arithmetic."""
+    return (a[..., :, :, None] * b[..., None, :, :]).sum(-2)
+
+
+def _mv(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) @ (..., 3) as a broadcast multiply-add."""
+    return (a * v[..., None, :]).sum(-1)
+
+
 def matrix_to_axis_angle(m: torch.Tensor) -> torch.Tensor:
     """(..., 3, 3) rotation matrices -> (..., 3) axis-angle [rad] (through quaternions, numpy)."""
     q = rot.from_matrix(m.detach().cpu().numpy().astype(np.float64))
@@ -89,9 +100,12 @@ class BodyPosing:
 
     def _skin(self, world: torch.Tensor, joints: torch.Tensor) -> torch.Tensor:
         G = world[:, self._skin_joints]  # (T, U, 3, 3)
-        c = joints[:, self._skin_joints] - (G @ self._rest_j[..., None])[..., 0]  # (T, U, 3)
-        M = (self._skin_w @ G.reshape(G.shape[0], G.shape[1], 9)).reshape(G.shape[0], -1, 3, 3)  # (T, N, 3, 3)
-        return (M @ self._rest_v[..., None])[..., 0] + self._skin_w @ c
+        c = joints[:, self._skin_joints] - _mv(G, self._rest_j)  # (T, U, 3)
+        T, U = G.shape[:2]
+        # one GEMM over all frames: (N, U) @ (U, T * 12)
+        blend = self._skin_w @ torch.cat([G.reshape(T, U, 9), c], -1).transpose(0, 1).reshape(U, T * 12)
+        blend = blend.reshape(-1, T, 12).transpose(0, 1)  # (T, N, 12)
+        return _mv(blend[..., :9].reshape(T, -1, 3, 3), self._rest_v) + blend[..., 9:]
 
     def forward(self, free_local: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """free_local: (T, F, 3, 3) local rotations of the free joints -> (vertices (T, N, 3) [m],
@@ -102,14 +116,14 @@ class BodyPosing:
             if any_free:
                 local = torch.where(is_free[None, :, None, None], free_local[:, k.clamp(min=0)], local)
             Gp = world[:, p]
-            world[:, c] = Gp @ local
-            joints[:, c] = joints[:, p] + (Gp @ self._offsets[c][None, ..., None])[..., 0]
+            world[:, c] = _mm(Gp, local)
+            joints[:, c] = joints[:, p] + _mv(Gp, self._offsets[c])
         return self._skin(world, joints) + self._residual, joints
 
     def rotations(self, axis_angle: torch.Tensor, free: slice = slice(None)) -> torch.Tensor:
         """(T, F', 3) axis-angle turns [rad] of the free joints ``free`` applied after tau0's local
         rotations -> (T, F', 3, 3)."""
-        return self.free_local0[:, free] @ axis_angle_to_matrix(axis_angle)
+        return _mm(self.free_local0[:, free], axis_angle_to_matrix(axis_angle))
 
 
 def with_local_rotations(track: BodyTrack, body, free, local: np.ndarray) -> BodyTrack:

@@ -60,7 +60,7 @@ class JointStageConfig(Strict):
     w_temporal_trans: float = 3.0
     w_temporal_rot: float = 2.0
     w_anchor: float = Field(1.0, description="Object image-plane anchor as in stage 2.")
-    w_body_anchor: float = Field(1.0, description="Keeps the refined joints near tau0's (squared joint displacement [m^2]): the keypoint fit stays the human anchor.")
+    w_body_anchor: float = Field(1.0, description="Keeps the refined joints near tau0's (squared joint displacement [cm^2]): the keypoint fit stays the human anchor.")
     w_body_temporal: float = Field(3.0, description="Squared second differences of the refined joints' positions.")
 
 

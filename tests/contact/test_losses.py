@@ -10,11 +10,11 @@ from hahoi_batch.contact import losses
 def test_chamfer_contact_is_the_squared_gap_of_a_hand_at_a_known_distance():
     pts = torch.rand(4, 30, 3)
     gap = torch.tensor([0.0, 0.0, 0.03])
-    assert float(losses.chamfer_contact(pts, pts)) == pytest.approx(0.0, abs=1e-7)
+    assert float(losses.chamfer_contact(pts, pts)) == pytest.approx(0.0, abs=1e-3)  # float32 rounding, cm^2
     # every point has its twin 3 cm away (and nothing nearer when the cloud is sparse in z)
     flat = pts.clone()
     flat[..., 2] = 0.0
-    assert float(losses.chamfer_contact(flat, flat + gap)) == pytest.approx(2 * 0.03**2, rel=1e-4)
+    assert float(losses.chamfer_contact(flat, flat + gap)) == pytest.approx(2 * 3.0**2, rel=1e-4)  # cm^2
 
 
 def test_chamfer_contact_minimised_by_adam_brings_the_hand_onto_the_object():
@@ -41,20 +41,20 @@ def test_penetration_of_a_sphere_in_a_box_is_zero_outside_and_squared_depth_insi
     assert float(losses.penetration(box_sdf(outside))) == 0.0
     inside = sphere + torch.tensor([0.45, 0.0, 0.0])  # the sphere pokes 0.05 out of the +x face
     sdf = box_sdf(inside)
-    expected = float((torch.relu(-sdf) ** 2).sum())
+    expected = 1e4 * float((torch.relu(-sdf) ** 2).sum())
     assert float(losses.penetration(sdf)) == pytest.approx(expected)
     centre = box_sdf(torch.zeros(1, 1, 3))
-    assert float(losses.penetration(centre)) == pytest.approx(0.25)  # 0.5 m deep, squared
+    assert float(losses.penetration(centre)) == pytest.approx(2500.0)  # 50 cm deep, squared
 
 
 def test_sdf_contact_repulsion_and_coverage_minima():
     on = torch.zeros(3, 10)
     assert float(losses.sdf_contact(on)) == 0.0
-    assert float(losses.sdf_contact(on + 0.02)) == pytest.approx(4e-4)
+    assert float(losses.sdf_contact(on + 0.02)) == pytest.approx(4.0)
     assert float(losses.repulsion(on + 0.01, 0.005)) == 0.0
-    assert float(losses.repulsion(on, 0.005)) == pytest.approx(10 * 0.005**2)
+    assert float(losses.repulsion(on, 0.005)) == pytest.approx(10 * 0.5**2)
     hand = torch.rand(3, 40, 3)
-    assert float(losses.coverage(hand[:, :5], hand)) == pytest.approx(0.0, abs=1e-7)
+    assert float(losses.coverage(hand[:, :5], hand)) == pytest.approx(0.0, abs=1e-3)
 
 
 def test_temporal_is_zero_at_constant_velocity_and_counts_a_jerk():
@@ -62,6 +62,7 @@ def test_temporal_is_zero_at_constant_velocity_and_counts_a_jerk():
     assert float(losses.temporal(t)) == pytest.approx(0.0, abs=1e-9)
     t[5, 0] += 0.01  # one frame 1 cm off: second differences +-1, -2 cm around it
     assert float(losses.temporal(t)) == pytest.approx((1 + 4 + 1) * 1e-4 / 8, rel=1e-4)
+    assert float(losses.temporal(t, 100.0)) == pytest.approx(6.0 / 8, rel=1e-4)  # in cm
     assert float(losses.temporal(t[:2])) == 0.0
 
 
@@ -73,7 +74,7 @@ def test_pca_prior_and_image_plane_anchor():
     along = torch.tensor([[[0.0, 0.0, 0.3]]])
     assert float(losses.image_plane(along, ray)) == pytest.approx(0.0)
     across = torch.tensor([[[0.03, 0.04, 0.3]]])
-    assert float(losses.image_plane(across, ray)) == pytest.approx(0.0025)
+    assert float(losses.image_plane(across, ray)) == pytest.approx(25.0)
 
 
 def test_nearest_sq_matches_brute_force():
