@@ -47,12 +47,14 @@ CM = losses.CM2 ** 0.5  # positions enter the temporal terms in centimetres
 @dataclass
 class RefineReport:
     """losses: stage name -> (first, last) total loss; seconds: stage name -> wall time [s];
-    vertices: body vertices in the penetration term, of which ``moving`` follow the refined joints."""
+    vertices: body vertices the stages pose, of which ``moving`` follow the refined joints;
+    pairs: (frame, vertex) pairs of the penetration term."""
 
     losses: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)
     vertices: int = 0
     moving: int = 0
+    pairs: int = 0
 
 
 def _device(name: str) -> torch.device:
@@ -67,18 +69,25 @@ def _camera_centres(traj: Trajectory) -> np.ndarray:
     return -np.einsum("tji,tj->ti", E[:, :, :3], E[:, :, 3])
 
 
-def _band_vertices(body, traj: Trajectory, sdf, band: float, limit: int) -> np.ndarray:
-    """Body vertices within ``band`` [m] of the object in some frame of tau0; at most ``limit``,
-    the deepest (smallest signed distance over the clip) first."""
+def _band(body, traj: Trajectory, sdf, band: float, limit: int) -> tuple[np.ndarray, np.ndarray]:
+    """The penetration term's body vertices and the frames it looks at them in: (vertices (N,)
+    within ``band`` [m] of the object in some tau0 frame, at most ``limit``, the deepest first;
+    pairs (P, 2) of (frame, index into vertices) where the vertex lies within ``band`` in that
+    frame). A vertex far from the object in a frame cannot reach it within the few centimetres a
+    refinement moves, so those frames are left out of its term."""
     b = traj.body
-    nearest = None
-    for s in range(0, traj.num_frames, 32):
-        sl = slice(s, min(traj.num_frames, s + 32))
+    T = traj.num_frames
+    dist = []
+    for s in range(0, T, 32):
+        sl = slice(s, min(T, s + 32))
         v = body.forward(b.shape, b.root_pos[sl], b.joint_rot[sl], with_vertices=True).vertices
-        d = sdf.query_reference(to_object_frame(v, traj, sl)).min(0)
-        nearest = d if nearest is None else np.minimum(nearest, d)
+        dist.append(sdf.query_reference(to_object_frame(v, traj, sl)).astype(np.float32))
+    dist = np.concatenate(dist)  # (T, V)
+    nearest = dist.min(0)
     near = np.flatnonzero(nearest < band)
-    return np.sort(near[np.argsort(nearest[near], kind="stable")[:limit]])
+    ids = np.sort(near[np.argsort(nearest[near], kind="stable")[:limit]])
+    t, k = np.nonzero(dist[:, ids] < band)
+    return ids, np.stack([t, k], 1)
 
 
 def _to_world(points: torch.Tensor, p: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
@@ -120,11 +129,14 @@ class _Scene:
         regions = body_regions(body)
         hands = np.concatenate([regions[r][:: max(1, len(regions[r]) // 80)] for r in HAND_REGIONS if r in regions])
         contact = np.concatenate([s.body_vertices for s in proposals.segments]) if proposals.segments else np.zeros(0, np.int64)
-        band = _band_vertices(body, traj, sdf, config.penetration_band_m, config.penetration_vertices)
+        band, pairs = _band(body, traj, sdf, config.penetration_band_m, config.penetration_vertices)
         ids = np.unique(np.concatenate([band, hands, contact]).astype(np.int64))
         self.ids = ids
         col = {int(v): k for k, v in enumerate(ids)}
-        self.band_cols = torch.as_tensor([col[int(v)] for v in band], dtype=torch.long, device=device)
+        band_cols = np.array([col[int(v)] for v in band], dtype=np.int64)
+        self.pen_frames = torch.as_tensor(pairs[:, 0], dtype=torch.long, device=device)  # (P,)
+        self.pen_cols = torch.as_tensor(band_cols[pairs[:, 1]], dtype=torch.long, device=device)  # (P,)
+        self.num_frames = T
         self.hand_cols = torch.as_tensor([col[int(v)] for v in hands], dtype=torch.long, device=device)
         in_contact = np.zeros(len(ids), bool)
         in_contact[[col[int(v)] for v in contact]] = True
@@ -220,7 +232,11 @@ class _Scene:
         return total
 
     def penetration(self, v, p, R) -> torch.Tensor:
-        return losses.penetration(self.sdf.query(self.in_object(v[:, self.band_cols], p, R)))
+        """Sum over the (frame, vertex) pairs of max(0, -sdf)^2 per frame, averaged over frames [cm^2]."""
+        f = self.pen_frames
+        x = v[f, self.pen_cols] - p[f]  # (P, 3)
+        local = (x[:, :, None] * R[f]).sum(-2)
+        return losses.penetration(self.sdf.query(local)[None]) * (1.0 / self.num_frames)
 
     def anchor(self, p, R) -> torch.Tensor:
         x = _to_world(self.anchor_points, p, R)
@@ -258,7 +274,7 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
         return traj, report
     sdf = sdf.to(device) if hasattr(sdf, "to") else sdf
     scene = _Scene(body, traj, mesh, proposals, sdf, priors, config, device)
-    report.vertices, report.moving = len(scene.ids), int(len(scene.moving_cols))
+    report.vertices, report.moving, report.pairs = len(scene.ids), int(len(scene.moving_cols)), int(len(scene.pen_frames))
     z = lambda *shape: torch.zeros(*shape, device=device, requires_grad=True)  # noqa: E731
     v_fixed = scene.v0
     R_fixed = scene.R0
