@@ -102,7 +102,7 @@ class _Scene:
         self.body, self.traj, self.config = body, traj, config
         self.device = device
         t = lambda a: torch.as_tensor(np.asarray(a, np.float32), device=device)  # noqa: E731
-        T = traj.num_frames
+        T = self.num_frames = traj.num_frames
         self.sdf = sdf
         self.p0 = t(traj.object.pos)
         self.R0 = t(rot.to_matrix(rot.normalize(traj.object.quat.astype(np.float64))))
@@ -111,19 +111,12 @@ class _Scene:
         step = max(1, len(mesh.vertices) // 64)
         self.anchor_points = t(np.asarray(mesh.vertices, np.float64)[::step])  # (A, 3) object frame
 
-        # Free joints: the arms (upper arm, forearm, wrist per side), then the fingers of each hand.
+        # Free joints: the arms (upper arm, forearm per side), the wrists, then the fingers of each hand.
         rig = body.fit_rig()
         self.arms = np.concatenate([rig.upper_arms, rig.forearms]).astype(np.int64)
         self.wrists = np.asarray(rig.hand_joints[:, 0], np.int64)
         self.priors = priors
-        fingers = [np.asarray(p.joints, np.int64) for p in priors]
-        self.free = np.concatenate([self.arms, self.wrists, *fingers])
-        self.n_arm, self.n_wrist = len(self.arms), len(self.wrists)
-        self.finger_slices = []
-        at = self.n_arm + self.n_wrist
-        for f in fingers:
-            self.finger_slices.append(slice(at, at + len(f)))
-            at += len(f)
+        self.n_wrist = len(self.wrists)
 
         # Body vertices: contact sets, hands, and everything near the object at tau0.
         regions = body_regions(body)
@@ -136,31 +129,12 @@ class _Scene:
         band_cols = np.array([col[int(v)] for v in band], dtype=np.int64)
         self.pen_frames = torch.as_tensor(pairs[:, 0], dtype=torch.long, device=device)  # (P,)
         self.pen_cols = torch.as_tensor(band_cols[pairs[:, 1]], dtype=torch.long, device=device)  # (P,)
-        self.num_frames = T
         self.hand_cols = torch.as_tensor([col[int(v)] for v in hands], dtype=torch.long, device=device)
         in_contact = np.zeros(len(ids), bool)
         in_contact[[col[int(v)] for v in contact]] = True
         self.non_contact_hand_cols = torch.as_tensor([col[int(v)] for v in hands if not in_contact[col[int(v)]]], dtype=torch.long, device=device)
 
-        # Which vertices follow the free joints: those skinned to a joint at or below one.
-        parents = np.asarray(body.parents)
-        moved = np.zeros(len(parents), bool)
-        moved[self.free] = True
-        for j in range(1, len(parents)):
-            moved[j] |= moved[parents[j]]
-        b = traj.body
-        rest = body.rest(b.shape)
-        moving = moved[rest.skin_indices[ids]].any(1)
-        v0 = np.empty((T, len(ids), 3), np.float32)
-        for s in range(0, T, 32):
-            sl = slice(s, min(T, s + 32))
-            v0[sl] = body.forward(b.shape, b.root_pos[sl], b.joint_rot[sl], with_vertices=True).vertices[:, ids]
-        self.v0 = t(v0)
-        self.moving_cols = torch.as_tensor(np.flatnonzero(moving), dtype=torch.long, device=device)
-        self.posing = BodyPosing(body, traj.body, self.free, ids[moving], device=device, vertices0=v0[:, moving])
-        self.finger_aa0 = [self._aa(self.posing.free_local0[:, sl]) for sl in self.finger_slices]
-        self.coeffs0 = [torch.as_tensor(p.encode(a.cpu().numpy()), dtype=torch.float32, device=device)
-                        for p, a in zip(priors, self.finger_aa0)]
+        self.pose_from(traj.body, arms=True)
 
         # The object moves where contacts say so: 1 on a segment's frames, fading linearly to 0 over
         # ``blend_frames`` around it; elsewhere tau0's tracked pose stands.
@@ -176,6 +150,37 @@ class _Scene:
             cols = torch.as_tensor([col[int(v)] for v in s.body_vertices], dtype=torch.long, device=device)
             self.segments.append((slice(s.start, s.end), cols, t(s.object_points)))
 
+    def pose_from(self, track, arms: bool) -> None:
+        """Pose the vertex table from ``track`` (a ``BodyTrack``) with the free joints: the arms
+        (when ``arms``), the wrists and the fingers. Stage 4 re-poses from stage 3's result without
+        the arms, so only the vertices below the wrists move there."""
+        body, device, T = self.body, self.device, self.num_frames
+        self.n_arm = len(self.arms) if arms else 0
+        fingers = [np.asarray(p.joints, np.int64) for p in self.priors]
+        self.free = np.concatenate([self.arms[: self.n_arm], self.wrists, *fingers])
+        self.finger_slices, at = [], self.n_arm + self.n_wrist
+        for f in fingers:
+            self.finger_slices.append(slice(at, at + len(f)))
+            at += len(f)
+        # the vertices that follow the free joints: those skinned to a joint at or below one
+        parents = np.asarray(body.parents)
+        moved = np.zeros(len(parents), bool)
+        moved[self.free] = True
+        for j in range(1, len(parents)):
+            moved[j] |= moved[parents[j]]
+        ids = self.ids
+        moving = moved[body.rest(track.shape).skin_indices[ids]].any(1)
+        v0 = np.empty((T, len(ids), 3), np.float32)
+        for s in range(0, T, 32):
+            sl = slice(s, min(T, s + 32))
+            v0[sl] = body.forward(track.shape, track.root_pos[sl], track.joint_rot[sl], with_vertices=True).vertices[:, ids]
+        self.v0 = torch.as_tensor(v0, device=device)
+        self.moving_cols = torch.as_tensor(np.flatnonzero(moving), dtype=torch.long, device=device)
+        self.posing = BodyPosing(body, track, self.free, ids[moving], device=device, vertices0=v0[:, moving])
+        self.finger_aa0 = [self._aa(self.posing.free_local0[:, sl]) for sl in self.finger_slices]
+        self.coeffs0 = [torch.as_tensor(p.encode(a.cpu().numpy()), dtype=torch.float32, device=device)
+                        for p, a in zip(self.priors, self.finger_aa0)]
+
     @staticmethod
     def _aa(local: torch.Tensor) -> torch.Tensor:
         q = rot.normalize(rot.from_matrix(local.detach().cpu().numpy().astype(np.float64)))
@@ -187,25 +192,25 @@ class _Scene:
         """Object (positions (T, 3), rotations (T, 3, 3)) for per-frame offsets, faded out away from the segments."""
         return self.p0 + self.reach[:, None] * trans, self.R0 @ axis_angle_to_matrix(self.reach[:, None] * omega)
 
+    def _local(self, arm_aa, wrist_aa, coeffs) -> torch.Tensor:
+        """(T, F, 3, 3) local rotations of the free joints: arm / wrist turns (T, F', 3) [rad] after
+        the posed track's, fingers from the hand PCA coefficients (T, K) per hand."""
+        local = [self.posing.rotations(wrist_aa, slice(self.n_arm, self.n_arm + self.n_wrist))]
+        if self.n_arm:
+            local.insert(0, self.posing.rotations(arm_aa, slice(0, self.n_arm)))
+        for prior, aa0, c, c0 in zip(self.priors, self.finger_aa0, coeffs, self.coeffs0):
+            local.append(axis_angle_to_matrix(aa0 + prior.decode(c) - prior.decode(c0)))
+        return torch.cat(local, 1)
+
     def body_vertices(self, arm_aa, wrist_aa, coeffs) -> tuple[torch.Tensor, torch.Tensor]:
-        """(vertices (T, N, 3), joints (T, J, 3)) with arm / wrist turns (T, F', 3) and hand PCA coefficients."""
-        local = [self.posing.rotations(arm_aa, slice(0, self.n_arm)),
-                 self.posing.rotations(wrist_aa, slice(self.n_arm, self.n_arm + self.n_wrist))]
-        for prior, sl, aa0, c, c0 in zip(self.priors, self.finger_slices, self.finger_aa0, coeffs, self.coeffs0):
-            aa = aa0 + prior.decode(c) - prior.decode(c0)
-            local.append(axis_angle_to_matrix(aa))
-        moved, joints = self.posing.forward(torch.cat(local, 1))
-        v = self.v0.index_copy(1, self.moving_cols, moved)
-        return v, joints
+        """(vertices (T, N, 3), joints (T, J, 3)) of the vertex table (see ``_local``)."""
+        moved, joints = self.posing.forward(self._local(arm_aa, wrist_aa, coeffs))
+        return self.v0.index_copy(1, self.moving_cols, moved), joints
 
     def local_rotations(self, arm_aa, wrist_aa, coeffs) -> np.ndarray:
         """(T, F, 3, 3) final local rotations of the free joints."""
         with torch.no_grad():
-            local = [self.posing.rotations(arm_aa, slice(0, self.n_arm)),
-                     self.posing.rotations(wrist_aa, slice(self.n_arm, self.n_arm + self.n_wrist))]
-            for prior, aa0, c, c0 in zip(self.priors, self.finger_aa0, coeffs, self.coeffs0):
-                local.append(axis_angle_to_matrix(aa0 + prior.decode(c) - prior.decode(c0)))
-            return torch.cat(local, 1).cpu().numpy()
+            return self._local(arm_aa, wrist_aa, coeffs).cpu().numpy()
 
     def in_object(self, v: torch.Tensor, p: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
         """World points (T, N, 3) -> object frame."""
@@ -320,14 +325,18 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
     _adam([{"params": [trans], "lr": c.lr_trans}, {"params": [omega], "lr": c.lr_rot},
            {"params": [arm_aa, wrist_aa, *coeffs], "lr": c.lr_body}], c.iterations, stage3, "joint", report)
 
-    # 4. hands and wrists, the object fixed.
+    # 4. hands and wrists, the object fixed: re-posed from stage 3's body, so only the hands move.
     c = config.hands
     with torch.no_grad():
         p_fixed, R_obj = scene.pose(trans, omega)
+    body3 = with_local_rotations(traj.body, body, scene.free, scene.local_rotations(arm_aa, wrist_aa, coeffs))
+    scene.pose_from(body3, arms=False)
+    wrist_aa = z(T, scene.n_wrist, 3)
+    coeffs = [c0.clone().requires_grad_(True) for c0 in scene.coeffs0]
     stdev = [torch.as_tensor(np.asarray(pr.stdev, np.float32), device=device) for pr in priors]
 
     def stage4():
-        v, _ = scene.body_vertices(arm_aa, wrist_aa, coeffs)
+        v, _ = scene.body_vertices(None, wrist_aa, coeffs)
         loss = (c.w_contact * scene.contact_sdf(v, p_fixed, R_obj) + c.w_coverage * scene.coverage(v, p_fixed, R_obj)
                 + c.w_penetration * scene.penetration(v, p_fixed, R_obj)
                 + c.w_temporal * (losses.temporal(wrist_aa) + sum(losses.temporal(k) for k in coeffs)))
@@ -339,8 +348,7 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
     _adam([{"params": [wrist_aa, *coeffs], "lr": c.lr}], c.iterations, stage4, "hands", report)
 
     # tau*: the refined object poses and joint rotations, everything else as tau0's.
-    local = scene.local_rotations(arm_aa, wrist_aa, coeffs)
-    new_body = with_local_rotations(traj.body, body, scene.free, local)
+    new_body = with_local_rotations(body3, body, scene.free, scene.local_rotations(None, wrist_aa, coeffs))
     quat = rot.normalize(rot.from_matrix(R_obj.cpu().numpy().astype(np.float64))).astype(np.float32)
     new_obj = ObjectTrack(pos=p_fixed.cpu().numpy().astype(np.float32), quat=quat, health=traj.object.health, mode=traj.object.mode)
     return replace(traj, body=new_body, object=new_obj), report

@@ -73,7 +73,8 @@ def test_retries_exhausted(tmp_path):
 def test_video_runs_human_and_object_stages_into_a_kinematic_sequence(tmp_path, monkeypatch):
     """A real video (linked, with a sidecar prompting the dumbbell's box on frame 0) goes through
     ingest, the human stage and the object stage (each stored and cached on a re-run, QC in the
-    record) into tau0, the kinematic sequence of the dataset."""
+    record) into tau0, and the contact stage into tau*, the kinematic sequence of the dataset, with
+    tau0 kept as its coarse trajectory."""
     import json
 
     from tests.perception import SAMPLES, models_dir, sample
@@ -91,15 +92,19 @@ def test_video_runs_human_and_object_stages_into_a_kinematic_sequence(tmp_path, 
     assert rec.status == "ok", rec.error
     assert rec.stages["human"].attempts == 1 and not rec.stages["human"].cached
     assert rec.qc["human"]["reproj_median_frac"] < 0.02 and rec.frames == 111
-    assert rec.final == "kinematic" and rec.qc["object"]["visible_share"] > 0.9
+    assert rec.final == "contact" and rec.qc["object"]["visible_share"] > 0.9
     assert rec.qc["object"]["mean_health"] > 0.6 and rec.qc["object"]["mesh_source"] == "primitive"
     assert rec.qc["object"]["below_floor_max_m"] <= 0.02
     seq = Store(job.work_path).get("kinematic", rec.keys["kinematic"], Sequence)
     traj = seq.trajectories["kinematic"]
     assert traj.num_frames == 111 and traj.object.pos.shape == (111, 3) and np.isfinite(traj.object.pos).all()
     assert seq.mesh.vertices.shape[1] == 3 and 0 <= seq.qc["mean_health"] <= 1
+    refined = Store(job.work_path).get("contact", rec.keys["contact"], Sequence)
+    assert set(refined.trajectories) == {"kinematic", "coarse"}
+    np.testing.assert_array_equal(refined.trajectories["coarse"].object.pos, traj.object.pos)
+    assert refined.qc["coarse_penetration_cm"] == seq.qc["penetration_cm"] and refined.qc["penetration_cm"] is not None
     again = pipeline.run_sequence(item, job)
-    assert again.stages["human"].cached and again.stages["object"].cached
+    assert again.stages["human"].cached and again.stages["object"].cached and again.stages["contact"].cached
     assert again.keys == rec.keys
 
 
