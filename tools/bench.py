@@ -5,6 +5,8 @@
     python tools/bench.py physics --worlds 512 4096 16384 --device cuda:0   # simulation + PPO to success
     python tools/bench.py physics --prepare-only --problems P.npz    # CPU: write the inputs for a GPU run
     python tools/bench.py physics-cpu --frames 300                   # CPU controller (mpc) on the synthetic set + engine steps/s
+    python tools/bench.py contact --frames 90                        # contact stage on perturbed ground truth: Pen, contact distance, CD-o, s
+    python tools/bench.py contact --frames 300 --motions lift/box --stages # 300 frames through the four stages, seconds per stage
     python tools/bench.py human --frames 90                          # human stage: synthetic accuracy, real-video QC, speed
     python tools/bench.py object --frames 60 --size 320x240          # object stage: pose / ADD-S / CD-o / mask IoU, fps
     python tools/bench.py human-fit --prepare-only --inputs .relay5/human_fit.npz --frames 1500   # CPU: keypoints for a GPU run
@@ -853,6 +855,63 @@ def bench_physics(args) -> dict:
     return result
 
 
+def bench_contact(args) -> dict:
+    """The contact stage on perturbed synthetic ground truth (``synth.perturb``: the object offset by
+    2-5 cm and 5-15 degrees, the fingers opened): per sequence, Pen / CD-h / CD-o of tau0 and tau*
+    against the ground truth, the mean distance of the ground truth's contact vertices (within 5 mm
+    of the object there) to the object in tau0 and tau*, and the stage's seconds (proposals +
+    four optimisation stages + QC; ``--stages``: each stage's seconds and ms per iteration too)."""
+    import numpy as np
+    import torch
+
+    from hahoi_batch.bodies import load_body
+    from hahoi_batch.contact.metrics import contact_distance_cm, ground_truth_contacts
+    from hahoi_batch.evaluate import evaluate_sequences
+    from hahoi_batch.stages.contact import refine_sequence
+    from hahoi_batch.stages.contact_config import ContactConfig
+    from hahoi_batch.stages.qc import kinematic_qc
+    from hahoi_batch.synth.motion import SynthSpec, generate
+    from hahoi_batch.synth.perturb import perturb
+
+    config = ContactConfig.model_validate({"threads": args.threads, **(json.loads(args.config) if args.config else {})})
+    body = load_body("anny")
+    result = {"bench": "contact", "frames": args.frames, "threads": torch.get_num_threads() if args.threads is None else args.threads,
+              "sequences": []}
+    for pair in args.motions:
+        motion, obj = pair.split("/")
+        for seed in args.seeds:
+            gt = generate(SynthSpec.from_dict({"seed": seed, "motion": motion, "object": obj, "frames": args.frames}), body)
+            tau0 = perturb(gt, body, seed=seed + 1)
+            tau0.qc.update(kinematic_qc(tau0.trajectories["kinematic"], tau0.mesh, body, tau0.fps))
+            t0 = time.perf_counter()
+            report = {}
+            seq = refine_sequence(tau0, body, config, report=report)
+            seconds = time.perf_counter() - t0
+            contacts = ground_truth_contacts(body, gt.trajectories["kinematic"], gt.mesh)
+            row = {"sequence": gt.sequence_id, "seconds": round(seconds, 1), "segments": report.get("segments"),
+                   "perturb_cm": round(tau0.qc["perturb_translation_cm"], 2), "perturb_deg": round(tau0.qc["perturb_rotation_deg"], 1)}
+            for kind in ("coarse", "kinematic"):
+                s = evaluate_sequences(seq, gt, body, kind=kind)
+                row[kind] = {"pen_cm": round(s.pen, 4), "cd_h_cm": round(s.cd_h, 3), "cd_o_cm": round(s.cd_o, 3),
+                             "acc_o": round(s.acc_o, 3), "gt_contact_cm": round(contact_distance_cm(body, seq.trajectories[kind], seq.mesh, contacts) or float("nan"), 3)}
+            if args.stages:
+                row["stage_seconds"] = {k: round(v, 1) for k, v in report.get("seconds", {}).items()}
+            print("partial " + json.dumps(row), flush=True)
+            result["sequences"].append(row)
+    rows = result["sequences"]
+    med = lambda kind, key: float(np.median([r[kind][key] for r in rows]))  # noqa: E731
+    result["summary"] = {
+        **{f"{key}_{kind}": med(kind, key) for kind in ("coarse", "kinematic") for key in ("pen_cm", "cd_o_cm", "gt_contact_cm")},
+        "pen_ratio_median": float(np.median([r["coarse"]["pen_cm"] / max(r["kinematic"]["pen_cm"], 1e-9) for r in rows])),
+        "cd_o_no_worse_5pct": sum(r["kinematic"]["cd_o_cm"] <= 1.05 * r["coarse"]["cd_o_cm"] for r in rows),
+        "gt_contact_below_1cm": sum(r["kinematic"]["gt_contact_cm"] < 1.0 for r in rows),
+        "pen_5x": sum(r["kinematic"]["pen_cm"] * 5 <= r["coarse"]["pen_cm"] for r in rows),
+        "count": len(rows),
+        "median_seconds": float(np.median([r["seconds"] for r in rows])),
+    }
+    return result
+
+
 def bench_physics_cpu(args) -> dict:
     """The CPU physics method (controller ``mpc``: inverse-dynamics feed-forward + predictive
     sampling on MuJoCo's C engine) on the synthetic set: one sequence per motion/object pair and
@@ -967,6 +1026,14 @@ def main() -> None:
     pc.add_argument("--engine-steps", type=int, default=60, help="control steps per rollout (0: skip the engine comparison)")
     pc.add_argument("--newton-worlds", type=int, default=8)
     pc.add_argument("--newton-steps", type=int, default=20)
+    co = sub.add_parser("contact", help="the contact stage on perturbed synthetic ground truth (Pen, contact distance, CD-o, seconds)")
+    co.add_argument("--frames", type=int, default=90)
+    co.add_argument("--motions", nargs="+", default=["lift/box", "lift/cylinder", "carry/box", "carry/cylinder", "push/box", "push/chair", "sit/chair"],
+                    help="synthetic motion/object pairs")
+    co.add_argument("--seeds", nargs="+", type=int, default=[0])
+    co.add_argument("--threads", type=int, default=None, help="torch threads (ContactConfig.threads; default torch's)")
+    co.add_argument("--config", help="ContactConfig overrides as JSON, e.g. '{\"device\": \"cuda:0\"}'")
+    co.add_argument("--stages", action="store_true", help="also each optimisation stage's seconds")
     hu = sub.add_parser("human")
     hu.add_argument("--frames", type=int, default=90, help="frames of each synthetic sequence")
     hu.add_argument("--motions", nargs="+", default=["lift/box", "carry/box", "push/box", "sit/chair"], help="synthetic motion/object pairs")
@@ -1013,7 +1080,7 @@ def main() -> None:
     args = p.parse_args()
     if args.bench == "physics" and args.prepare_only and not args.problems:
         p.error("--prepare-only needs --problems FILE")
-    benches = {"bench_contract": bench_contract, "bench_runner": bench_runner, "bench_physics": bench_physics, "bench_physics-cpu": bench_physics_cpu, "bench_human": bench_human, "bench_object": bench_object,
+    benches = {"bench_contract": bench_contract, "bench_runner": bench_runner, "bench_physics": bench_physics, "bench_physics-cpu": bench_physics_cpu, "bench_contact": bench_contact, "bench_human": bench_human, "bench_object": bench_object,
                "bench_human-fit": bench_human_fit, "bench_object-track": bench_object_track}
     result = benches[f"bench_{args.bench}"](args)
     result["machine"] = machine()

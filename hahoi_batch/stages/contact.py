@@ -80,19 +80,31 @@ def propose(body, tau0: Trajectory, mesh: ObjectMesh, sdf, fps: float, config: C
     return prop.from_evidence(body, tau0, mesh, sdf, fps, config.proposals)
 
 
-def refine_sequence(seq: Sequence, body, config: ContactConfig, contacts_file: str | None = None) -> Sequence:
-    """The sequence with tau* as its kinematic trajectory and tau0 as its coarse one (see the module docstring)."""
+def refine_sequence(seq: Sequence, body, config: ContactConfig, contacts_file: str | None = None, report: dict | None = None) -> Sequence:
+    """The sequence with tau* as its kinematic trajectory and tau0 as its coarse one (see the module
+    docstring). ``report``, when given, receives the proposals' segments and source and the
+    seconds of each step (``sdf``, ``proposals``, the four stages, ``qc``)."""
     from hahoi_batch.bodies.hand_prior import hand_priors
     from hahoi_batch.contact.optimize import refine
     from hahoi_batch.geometry.sdf_grid import SDFGrid
     from hahoi_batch.stages.object import proximity_contacts
     from hahoi_batch.stages.qc import kinematic_qc
 
-    t0 = time.perf_counter()
+    report = {} if report is None else report
+    seconds = report.setdefault("seconds", {})
+    t0 = start = time.perf_counter()
     tau0, mesh = seq.trajectories["kinematic"], seq.mesh
     sdf = SDFGrid.from_mesh(mesh.vertices, mesh.faces, max_cells=config.sdf_cells, margin=config.sdf_margin_m)
+    seconds["sdf"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     proposals = propose(body, tau0, mesh, sdf, seq.fps, config, contacts_file)
-    tau, report = refine(body, tau0, mesh, proposals, sdf, hand_priors(body, config.hands.pca_components), config)
+    seconds["proposals"] = time.perf_counter() - t0
+    report.update(segments=[(s.start, s.end, list(s.regions)) for s in proposals.segments], source=proposals.source)
+    t0 = time.perf_counter()
+    tau, refined = refine(body, tau0, mesh, proposals, sdf, hand_priors(body, config.hands.pca_components), config)
+    seconds["setup"] = time.perf_counter() - t0 - sum(refined.seconds.values())
+    seconds.update(refined.seconds)
+    t0 = time.perf_counter()
     tau = replace(tau, contacts=proximity_contacts(body, tau.body, mesh, tau.object))
     qc = dict(seq.qc)
     qc["coarse_penetration_cm"] = seq.qc.get("penetration_cm")
@@ -100,9 +112,10 @@ def refine_sequence(seq: Sequence, body, config: ContactConfig, contacts_file: s
     qc["tracking_error"] = seq.qc.get("tracking_error")
     qc["contact_distance_cm"] = contact_distance_cm(body, tau, mesh, proposals)
     qc.update(change_qc(tau0, tau))
+    seconds["qc"] = time.perf_counter() - t0
     log.info("%s: contact refinement of %d frames, %d segments (%s), %.1f s; penetration %.3f -> %.3f cm",
-             seq.sequence_id, tau0.num_frames, len(proposals.segments), proposals.source, time.perf_counter() - t0,
-             qc["coarse_penetration_cm"] or float("nan"), qc["penetration_cm"])
+             seq.sequence_id, tau0.num_frames, len(proposals.segments), proposals.source, time.perf_counter() - start,
+             qc["coarse_penetration_cm"] if qc["coarse_penetration_cm"] is not None else float("nan"), qc["penetration_cm"])
     trajectories = {**seq.trajectories, "kinematic": tau, "coarse": replace(tau0, kind="coarse")}
     return replace(seq, trajectories=trajectories, qc=qc)
 
