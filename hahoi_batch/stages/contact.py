@@ -63,8 +63,11 @@ def change_qc(tau0: Trajectory, tau: Trajectory) -> dict:
             "refine_object_rotation_deg": float(np.degrees(ang))}
 
 
-def propose(body, tau0: Trajectory, mesh: ObjectMesh, sdf, fps: float, config: ContactConfig, contacts_file: str | None = None):
-    """The contact proposals of ``config.source`` (auto: the contact file when given, else the evidence)."""
+def propose(body, tau0: Trajectory, mesh: ObjectMesh, sdf, fps: float, config: ContactConfig, contacts_file: str | None = None,
+            template: bool = False):
+    """The contact proposals of ``config.source`` (auto: the contact file when given, else the
+    evidence). ``template``: the mesh is the sidecar's template, so per-vertex object
+    probabilities of the file may index it."""
     from hahoi_batch.contact import proposals as prop
 
     if config.source == "precomputed" and not contacts_file:
@@ -75,14 +78,15 @@ def propose(body, tau0: Trajectory, mesh: ObjectMesh, sdf, fps: float, config: C
         from hahoi_batch.perception.precomputed_contacts import load_contacts
 
         contacts = load_contacts(contacts_file, tau0.num_frames, body.rest(tau0.body.shape).vertices.shape[0], tuple(body.contact_parts),
-                                 num_object_vertices=len(mesh.vertices))
+                                 num_object_vertices=len(mesh.vertices) if template else None)
         return prop.from_precomputed(contacts, body, tau0, mesh, sdf, config.proposals)
     return prop.from_evidence(body, tau0, mesh, sdf, fps, config.proposals)
 
 
-def refine_sequence(seq: Sequence, body, config: ContactConfig, contacts_file: str | None = None, report: dict | None = None) -> Sequence:
+def refine_sequence(seq: Sequence, body, config: ContactConfig, contacts_file: str | None = None, report: dict | None = None,
+                    template: bool = False) -> Sequence:
     """The sequence with tau* as its kinematic trajectory and tau0 as its coarse one (see the module
-    docstring). ``report``, when given, receives the proposals' segments and source and the
+    docstring; ``contacts_file`` and ``template`` as in ``propose``). ``report``, when given, receives the proposals' segments and source and the
     seconds of each step (``sdf``, ``proposals``, the four stages, ``qc``)."""
     from hahoi_batch.bodies.hand_prior import hand_priors
     from hahoi_batch.contact.optimize import refine
@@ -97,7 +101,7 @@ def refine_sequence(seq: Sequence, body, config: ContactConfig, contacts_file: s
     sdf = SDFGrid.from_mesh(mesh.vertices, mesh.faces, max_cells=config.sdf_cells, margin=config.sdf_margin_m)
     seconds["sdf"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    proposals = propose(body, tau0, mesh, sdf, seq.fps, config, contacts_file)
+    proposals = propose(body, tau0, mesh, sdf, seq.fps, config, contacts_file, template)
     seconds["proposals"] = time.perf_counter() - t0
     report.update(segments=[(s.start, s.end, list(s.regions)) for s in proposals.segments], source=proposals.source)
     t0 = time.perf_counter()
@@ -125,8 +129,10 @@ def _run(inp: StageInput) -> Sequence:
     from hahoi_batch.stages.sidecar import precomputed_inputs
 
     ingested = inp.load("ingest")
-    files = precomputed_inputs(ingested.sidecar or {}, "contact")
-    return refine_sequence(inp.load(SEQUENCE), inp.body, inp.config, files.get("contacts_file"))
+    sidecar = ingested.sidecar or {}
+    files = precomputed_inputs(sidecar, "contact")
+    template = bool((sidecar.get("object") or {}).get("template"))
+    return refine_sequence(inp.load(SEQUENCE), inp.body, inp.config, files.get("contacts_file"), template=template)
 
 
 STAGE = Stage("contact", Sequence, _run, needs=("ingest", SEQUENCE), applies=lambda kind: kind == "video", config=ContactConfig,
