@@ -136,13 +136,14 @@ class _Scene:
 
         self.pose_from(traj.body, arms=True)
 
-        # The object moves where contacts say so: 1 on a segment's frames, fading linearly to 0 over
+        # The object moves where contacts say so: 1 on a segment's frames, fading to 0 over
         # ``blend_frames`` around it; elsewhere tau0's tracked pose stands.
         inside = proposals.frames(T)
         gap = np.full(T, np.inf)
         for k in np.flatnonzero(inside):
             gap = np.minimum(gap, np.abs(np.arange(T) - k))
-        self.reach = t(np.clip(1.0 - gap / max(1, config.blend_frames + 1), 0.0, 1.0))
+        u = np.clip(gap / max(1, config.blend_frames + 1), 0.0, 1.0)
+        self.reach = t(0.5 * (1.0 + np.cos(np.pi * u)))  # a cosine ramp: no kink for the object's acceleration
 
         # Contact segments as index tensors into the vertex table.
         self.segments = []
@@ -253,12 +254,16 @@ def _adam(groups, iterations: int, closure, name: str, report: RefineReport) -> 
     """Run Adam on ``groups`` (torch param groups) for ``iterations``; ``closure()`` -> loss."""
     t0 = time.perf_counter()
     opt = torch.optim.Adam(groups)
+    # the step size decays linearly to a tenth: each frame's parameters settle instead of
+    # oscillating about their optimum (Adam's steps do not shrink with the gradient)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 1.0 - 0.9 * i / max(1, iterations))
     first = last = None
     for _ in range(iterations):
         opt.zero_grad(set_to_none=True)
         loss = closure()
         loss.backward()
         opt.step()
+        sched.step()
         last = float(loss.detach())
         first = last if first is None else first
     report.losses[name] = (first, last)
