@@ -262,9 +262,12 @@ def _open_table(path: Path, name: str, label: str, version, report: Report):
         report.add(fname, "", f"not a readable Parquet file ({type(e).__name__}: {e})")
         return None
     expected = schema.arrow_schema(name)
+    since = {f["name"]: schema.parse_version(f["since"]) for f in schema.table_spec(name)["fields"] if "since" in f}
     ok = True
     for f in expected:
         idx = found.get_field_index(f.name)
+        if idx < 0 and f.nullable and f.name in since and since[f.name] > tuple(version):
+            continue  # a nullable column added after the shard's version: readers fill it with nulls
         if idx < 0:
             report.add(fname, f"column {f.name}", "missing column")
             ok = False

@@ -494,3 +494,19 @@ def test_interrupted_write_leaves_no_complete_shard_and_rerun_completes(tmp_path
     assert ds.shards == ["shard-00000"] and len(ds) == 2
     assert validate(root).ok, validate(root).lines()
     assert not (root / "shards" / ".staging-shard-00000").exists()
+
+
+def test_a_shard_of_an_earlier_minor_may_lack_the_columns_added_since(dataset_copy):
+    """A 1.1.0 shard has no 1.2.0 QC columns: valid under its own version, a missing column
+    under 1.2.0 (the columns say ``since`` in sequences.arrow.json)."""
+    shard = dataset_copy / SHARD
+    added = [f["name"] for f in schema.table_spec("sequences")["fields"] if f.get("since") == "1.2.0"]
+    assert "qc_contact_distance_cm" in added
+    path = shard / "sequences.parquet"
+    pq.write_table(pq.read_table(path).drop_columns(added), path, compression="zstd")
+    _fix_manifest(shard, "sequences.parquet")
+    assert any("column qc_contact_distance_cm: missing column" in l for l in _lines(shard))
+    manifest = json.loads((shard / "manifest.json").read_text())
+    manifest["schema_version"] = "1.1.0"
+    (shard / "manifest.json").write_text(json.dumps(manifest))
+    assert validate(shard).ok, validate(shard).lines()
