@@ -15,10 +15,13 @@
 
 Every iteration count, learning rate and weight is a field of ``stages.contact_config``; the
 paper's appendix gives the defaults. Every frame is optimised at once (tensors (T, ...)); Adam
-normalises each frame's parameters on its own. Contact terms act on the frames of each
-interaction segment, penetration on every frame, on the body vertices that come within
-``penetration_band_m`` of the object in some tau0 frame (the body model's own posed vertices at
-tau0; the arms' and hands' vertices move with the refined joints, ``contact.posing``).
+normalises each frame's parameters on its own, and its step decays linearly to a tenth over a
+stage. Contact terms act on the frames of each interaction segment; the object's offsets fade
+back to tau0's pose over ``blend_frames`` around the segments. Penetration acts on every frame,
+on the (frame, vertex) pairs of body vertices within ``penetration_band_m`` of the object at tau0
+(at most ``penetration_vertices`` vertices, the deepest first). The arms' and hands' vertices move
+with the refined joints (``contact.posing``); stage 4 re-poses from stage 3's body with only the
+wrists and fingers free. Loss terms are in square centimetres (``contact.losses``).
 
 Shapes: T frames, F free joints, K PCA components.
 """
