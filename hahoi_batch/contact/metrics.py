@@ -12,18 +12,24 @@ GT_CONTACT_M = 0.005
 """A ground-truth body vertex is in contact when it lies within this of the object's surface [m]."""
 
 
-def _distances(body, traj: Trajectory, mesh: ObjectMesh, frames: np.ndarray) -> np.ndarray:
-    """(len(frames), V) signed distance of every body vertex to the object [m] (exact, ``MeshSDF``)."""
-    from hahoi_batch.geometry.metrics import MeshSDF
-
-    sdf = MeshSDF(mesh.vertices, mesh.faces)
+def signed_distances(body, traj: Trajectory, sdf, frames: np.ndarray, vertices: np.ndarray | None = None,
+                     clamp: float | None = None) -> np.ndarray:
+    """(len(frames), N) signed distance [m] of the body vertices ``vertices`` (default: all) to the
+    object in ``traj``'s frames; ``sdf``: the object's ``geometry.metrics.MeshSDF`` (``clamp`` as there)."""
     b = traj.body
     out = []
     for s in range(0, len(frames), 16):
         f = frames[s:s + 16]
         v = body.forward(b.shape, b.root_pos[f], b.joint_rot[f], with_vertices=True).vertices
-        out.append(sdf(to_object_frame(v, traj, f), clamp=0.05))
+        out.append(sdf(to_object_frame(v if vertices is None else v[:, vertices], traj, f), clamp=clamp))
     return np.concatenate(out)
+
+
+def _distances(body, traj: Trajectory, mesh: ObjectMesh, frames: np.ndarray) -> np.ndarray:
+    """(len(frames), V) signed distance of every body vertex to the object, capped at 5 cm [m]."""
+    from hahoi_batch.geometry.metrics import MeshSDF
+
+    return signed_distances(body, traj, MeshSDF(mesh.vertices, mesh.faces), frames, clamp=0.05)
 
 
 def ground_truth_contacts(body, gt: Trajectory, mesh: ObjectMesh, distance: float = GT_CONTACT_M) -> np.ndarray:

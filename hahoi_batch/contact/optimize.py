@@ -36,10 +36,10 @@ import numpy as np
 import torch
 
 from hahoi_batch.contact import losses
-from hahoi_batch.contact.posing import BodyPosing, with_local_rotations
+from hahoi_batch.contact.posing import BodyPosing, matrix_to_axis_angle, with_local_rotations
 from hahoi_batch.contact.proposals import HAND_REGIONS, Proposals, body_regions, to_object_frame
 from hahoi_batch.fitting.skeleton import axis_angle_to_matrix
-from hahoi_batch.geometry import rotations as rot
+from hahoi_batch.geometry import camera, rotations as rot
 from hahoi_batch.structures import ObjectTrack, Trajectory, replace
 
 log = logging.getLogger(__name__)
@@ -67,11 +67,6 @@ def _device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def _camera_centres(traj: Trajectory) -> np.ndarray:
-    E = traj.camera.world_to_camera.astype(np.float64)
-    return -np.einsum("tji,tj->ti", E[:, :, :3], E[:, :, 3])
-
-
 def _band(body, traj: Trajectory, sdf, band: float, limit: int) -> tuple[np.ndarray, np.ndarray]:
     """The penetration term's body vertices and the frames it looks at them in: (vertices (N,)
     within ``band`` [m] of the object in some tau0 frame, at most ``limit``, the deepest first;
@@ -93,6 +88,12 @@ def _band(body, traj: Trajectory, sdf, band: float, limit: int) -> tuple[np.ndar
     return ids, np.stack([t, k], 1)
 
 
+def _to_object(x: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
+    """R^T x for offsets from the object's origin x (..., 3) and rotations R broadcasting as (..., 3, 3),
+    as multiply-adds (3x3 matmuls are slow on the CPU)."""
+    return (x[..., :, None] * R).sum(-2)
+
+
 def _to_world(points: torch.Tensor, p: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
     """Object-frame points (M, 3) at poses p (T, 3), R (T, 3, 3) -> world (T, M, 3)."""
     return (R[:, None] * points[None, :, None, :]).sum(-1) + p[:, None]
@@ -109,7 +110,7 @@ class _Scene:
         self.sdf = sdf
         self.p0 = t(traj.object.pos)
         self.R0 = t(rot.to_matrix(rot.normalize(traj.object.quat.astype(np.float64))))
-        ray = traj.object.pos.astype(np.float64) - _camera_centres(traj)
+        ray = traj.object.pos.astype(np.float64) - camera.centres(traj.camera.world_to_camera)
         self.ray = t(ray / np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-9))
         step = max(1, len(mesh.vertices) // 64)
         self.anchor_points = t(np.asarray(mesh.vertices, np.float64)[::step])  # (A, 3) object frame
@@ -181,14 +182,9 @@ class _Scene:
         self.v0 = torch.as_tensor(v0, device=device)
         self.moving_cols = torch.as_tensor(np.flatnonzero(moving), dtype=torch.long, device=device)
         self.posing = BodyPosing(body, track, self.free, ids[moving], device=device, vertices0=v0[:, moving])
-        self.finger_aa0 = [self._aa(self.posing.free_local0[:, sl]) for sl in self.finger_slices]
+        self.finger_aa0 = [matrix_to_axis_angle(self.posing.free_local0[:, sl]) for sl in self.finger_slices]
         self.coeffs0 = [torch.as_tensor(p.encode(a.cpu().numpy()), dtype=torch.float32, device=device)
                         for p, a in zip(self.priors, self.finger_aa0)]
-
-    @staticmethod
-    def _aa(local: torch.Tensor) -> torch.Tensor:
-        q = rot.normalize(rot.from_matrix(local.detach().cpu().numpy().astype(np.float64)))
-        return torch.as_tensor(rot.to_axis_angle(q), dtype=torch.float32, device=local.device)
 
     # --- the pieces every stage evaluates -------------------------------------------------------
 
@@ -218,7 +214,7 @@ class _Scene:
 
     def in_object(self, v: torch.Tensor, p: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
         """World points (T, N, 3) -> object frame."""
-        return ((v - p[:, None])[..., :, None] * R[:, None]).sum(-2)  # R^T (v - p), as multiply-adds (3x3 matmuls are slow on the CPU)
+        return _to_object(v - p[:, None], R[:, None])
 
     def contact_nn(self, v, p, R) -> torch.Tensor:
         total = v.new_zeros(())
@@ -243,8 +239,7 @@ class _Scene:
     def penetration(self, v, p, R) -> torch.Tensor:
         """Sum over the (frame, vertex) pairs of max(0, -sdf)^2 per frame, averaged over frames [cm^2]."""
         f = self.pen_frames
-        x = v[f, self.pen_cols] - p[f]  # (P, 3)
-        local = (x[:, :, None] * R[f]).sum(-2)
+        local = _to_object(v[f, self.pen_cols] - p[f], R[f])  # (P, 3)
         return losses.penetration(self.sdf.query(local)[None]) * (1.0 / self.num_frames)
 
     def anchor(self, p, R) -> torch.Tensor:

@@ -35,7 +35,7 @@ def _mv(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
 
 def matrix_to_axis_angle(m: torch.Tensor) -> torch.Tensor:
     """(..., 3, 3) rotation matrices -> (..., 3) axis-angle [rad] (through quaternions, numpy)."""
-    q = rot.from_matrix(m.detach().cpu().numpy().astype(np.float64))
+    q = rot.normalize(rot.from_matrix(m.detach().cpu().numpy().astype(np.float64)))
     return torch.as_tensor(rot.to_axis_angle(q), dtype=m.dtype, device=m.device)
 
 

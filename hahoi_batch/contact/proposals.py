@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hahoi_batch.geometry import rotations as rot
+from hahoi_batch.geometry.camera import project
 from hahoi_batch.structures import ObjectMesh, Trajectory
 
 HAND_REGIONS = ("left_palm", "left_fingers", "right_palm", "right_fingers")
@@ -123,13 +124,9 @@ def to_object_frame(points: np.ndarray, traj: Trajectory, frames=slice(None)) ->
 
 
 def _project(points: np.ndarray, traj: Trajectory) -> np.ndarray:
-    """World points (T, N, 3) -> pixels (T, N, 2) of the trajectory's camera (behind: nan)."""
-    E = traj.camera.world_to_camera.astype(np.float64)
-    K = traj.camera.intrinsics.astype(np.float64)
-    cam = np.einsum("tij,tnj->tni", E[:, :, :3], points) + E[:, None, :, 3]
-    z = cam[..., 2]
-    z = np.where(z > 1e-6, z, np.nan)
-    return np.stack([K[:, None, 0] * cam[..., 0] / z + K[:, None, 2], K[:, None, 1] * cam[..., 1] / z + K[:, None, 3]], -1)
+    """World points (T, N, 3) -> pixels (T, N, 2) of the trajectory's camera (behind it: nan)."""
+    uv, z = project(points, traj.camera)
+    return np.where((z > 1e-6)[..., None], uv, np.nan)
 
 
 class Evidence:
@@ -151,7 +148,15 @@ class Evidence:
             self.vertices[sl] = body.forward(b.shape, b.root_pos[sl], b.joint_rot[sl], with_vertices=True).vertices[:, ids]
         self.local = to_object_frame(self.vertices, traj)
         self.distance = sdf.query_reference(self.local)  # (T, n) signed [m]
-        self.ids = ids
+
+    def segment_pose(self, body, start: int, end: int) -> np.ndarray:
+        """(F, V, 3) object-frame positions of every body vertex on up to 8 frames spread over
+        [start, end), the frames the contact sets of a segment are chosen on."""
+        traj = self.traj
+        frames = np.unique(np.linspace(start, end - 1, min(8, end - start)).round().astype(int))
+        b = traj.body
+        v = body.forward(b.shape, b.root_pos[frames], b.joint_rot[frames], with_vertices=True).vertices
+        return to_object_frame(v, traj, frames)
 
     def columns(self, region: str) -> np.ndarray:
         return np.array([self._col[int(v)] for v in self.sub[region]])
@@ -197,30 +202,23 @@ def _normal(sdf, points: np.ndarray, h: float = 1e-3) -> np.ndarray:
     return g / np.maximum(np.linalg.norm(g, axis=-1, keepdims=True), 1e-12)
 
 
-def _facing(evidence: Evidence, body, region_vertices: np.ndarray, start: int, end: int, layer: float, cap: int,
-            sdf) -> np.ndarray:
-    """The vertices of a region that face the object over frames [start, end): those whose median
-    signed distance lies within ``layer`` [m] of the region's nearest (the skin layer that touches,
-    whatever tau0's offset of the whole region); at most ``cap``, evenly subsampled."""
-    traj = evidence.traj
-    frames = np.unique(np.linspace(start, end - 1, min(8, end - start)).round().astype(int))
-    b = traj.body
-    v = body.forward(b.shape, b.root_pos[frames], b.joint_rot[frames], with_vertices=True).vertices[:, region_vertices]
-    d = np.median(sdf.query_reference(to_object_frame(v, traj, frames)), axis=0)
+def _facing(local: np.ndarray, region_vertices: np.ndarray, layer: float, cap: int, sdf) -> np.ndarray:
+    """The vertices of a region that face the object over a segment (``local``: the segment's
+    ``Evidence.segment_pose``): those whose median signed distance lies within ``layer`` [m] of the
+    region's nearest (the skin layer that touches, whatever tau0's offset of the whole region); at
+    most ``cap``, evenly subsampled."""
+    d = np.median(sdf.query_reference(local[:, region_vertices]), axis=0)
     keep = np.sort(region_vertices[d <= d.min() + layer])
     return keep[np.linspace(0, len(keep) - 1, min(cap, len(keep))).round().astype(int)] if len(keep) > cap else keep
 
 
-def _object_points(evidence: Evidence, body, vertices: np.ndarray, start: int, end: int) -> np.ndarray:
-    """The object surface samples nearest to the body contact ``vertices`` over frames [start, end)."""
-    traj = evidence.traj
-    frames = np.unique(np.linspace(start, end - 1, min(8, end - start)).round().astype(int))
-    b = traj.body
-    v = body.forward(b.shape, b.root_pos[frames], b.joint_rot[frames], with_vertices=True).vertices[:, vertices]
-    local = to_object_frame(v, traj, frames).reshape(-1, 3)
-    s = evidence.samples.astype(np.float64)
-    nearest = np.concatenate([np.argmin(((local[i:i + 512, None] - s[None]) ** 2).sum(-1), axis=1) for i in range(0, len(local), 512)])
-    return evidence.samples[np.unique(nearest)].astype(np.float32)
+def _object_points(local: np.ndarray, vertices: np.ndarray, samples: np.ndarray) -> np.ndarray:
+    """The object surface ``samples`` nearest to the body contact ``vertices`` over a segment
+    (``local`` as in ``_facing``)."""
+    pts = local[:, vertices].reshape(-1, 3)
+    s = samples.astype(np.float64)
+    nearest = np.concatenate([np.argmin(((pts[i:i + 512, None] - s[None]) ** 2).sum(-1), axis=1) for i in range(0, len(pts), 512)])
+    return samples[np.unique(nearest)].astype(np.float32)
 
 
 GROUPS = (("left_palm", "left_fingers", "left_forearm"), ("right_palm", "right_fingers", "right_forearm"), ("chest",),
@@ -242,11 +240,11 @@ def _segments(active: dict[str, np.ndarray], cues: dict[str, dict[str, np.ndarra
             names = tuple(r for r in names_in if active[r][start:end].sum() >= min(config.min_frames, end - start))
             if not names:
                 continue
-            verts = np.concatenate([_facing(evidence, body, regions[r], start, end, config.facing_m, config.max_body_vertices, sdf)
-                                    for r in names])
+            local = evidence.segment_pose(body, start, end)
+            verts = np.concatenate([_facing(local, regions[r], config.facing_m, config.max_body_vertices, sdf) for r in names])
             ev = {cue: float(np.mean(np.any([c[r][start:end] for r in names if r in c], axis=0))) if any(r in c for r in names) else 0.0
                   for cue, c in cues.items()}
-            pts = _object_points(evidence, body, verts, start, end)
+            pts = _object_points(local, verts, evidence.samples)
             if len(pts) > config.max_object_points:
                 pts = pts[np.linspace(0, len(pts) - 1, config.max_object_points).round().astype(int)]
             out.append(Segment(start, end, names, verts.astype(np.int64), pts, ev))
@@ -265,22 +263,24 @@ def from_evidence(body, traj: Trajectory, mesh: ObjectMesh, sdf, fps: float, con
     moving = ev.object_speed(fps) > config.moving_m_s
     cues: dict[str, dict[str, np.ndarray]] = {"proximity": {}, "overlap": {}, "motion": {}, "support": {}}
     active = {}
+    overlap: dict[int, np.ndarray] = {}  # per hand side, shared by its palm and fingers
     for r in regions:
         d = ev.region_distance(r)
         near, reach = d < config.near_m, d < config.reach_m
         cols = ev.columns(r)
-        centre = ev.vertices[:, cols].mean(1)
-        together = ev.together(centre, fps, config.moving_m_s)  # no sliding against the object
         cues["proximity"][r] = near
         if r in HAND_REGIONS:
             side = 0 if r.startswith("left") else 1
-            wrist = traj.body.joint_pos[:, rig.hand_joints[side, 0]]
-            together = ev.together(wrist, fps, config.moving_m_s)
-            over = ev.overlap(side, config.overlap_px) & reach & together
+            together = ev.together(traj.body.joint_pos[:, rig.hand_joints[side, 0]], fps, config.moving_m_s)  # the wrist
+            if side not in overlap:
+                overlap[side] = ev.overlap(side, config.overlap_px)
+            over = overlap[side] & reach & together
             holds = moving & together & reach
             cues["overlap"][r], cues["motion"][r] = over, holds
             active[r] = near | over | holds
-        elif r in SUPPORT_REGIONS:
+            continue
+        together = ev.together(ev.vertices[:, cols].mean(1), fps, config.moving_m_s)  # no sliding against the object
+        if r in SUPPORT_REGIONS:
             # sitting on it (or carrying it on the lap): the region's nearest vertex lies over an
             # upward-facing surface (the world-z part of the SDF's normal there)
             nearest = ev.local[np.arange(traj.num_frames), cols[np.argmin(ev.distance[:, cols], axis=1)]]
@@ -309,11 +309,13 @@ def from_precomputed(contacts, body, traj: Trajectory, mesh: ObjectMesh, sdf, co
     out = []
     for k, (start, end) in enumerate(np.asarray(contacts.segments, np.int64)):
         start, end = int(start), int(end)
+        local = None  # the segment's pose, posed only where a part list or missing object points need it
         names: tuple[str, ...] = ()
         if contacts.body_parts is not None and contacts.body_parts[k] is not None:
             names = tuple(contacts.body_parts[k])
-            verts = np.concatenate([_facing(ev, body, np.flatnonzero(part_of_vertex == parts.index(p)), start, end,
-                                            config.facing_m, config.max_body_vertices, sdf) for p in names])
+            local = ev.segment_pose(body, start, end)
+            verts = np.concatenate([_facing(local, np.flatnonzero(part_of_vertex == parts.index(p)), config.facing_m,
+                                            config.max_body_vertices, sdf) for p in names])
         else:
             verts = np.asarray(contacts.body_vertices[k], np.int64)
             if len(verts) > config.max_body_vertices * 4:
@@ -326,6 +328,6 @@ def from_precomputed(contacts, body, traj: Trajectory, mesh: ObjectMesh, sdf, co
         elif contacts.object_vertices is not None and contacts.object_vertices[k] is not None and len(contacts.object_vertices[k]):
             obj = np.asarray(mesh.vertices, np.float32)[np.asarray(contacts.object_vertices[k], np.int64)]
         else:
-            obj = _object_points(ev, body, verts, start, end)
+            obj = _object_points(ev.segment_pose(body, start, end) if local is None else local, verts, ev.samples)
         out.append(Segment(start, end, names, np.unique(verts), obj, {"precomputed": 1.0}))
     return Proposals(out, str(contacts.source))

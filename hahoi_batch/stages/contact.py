@@ -38,18 +38,16 @@ def contact_distance_cm(body, traj: Trajectory, mesh: ObjectMesh, proposals) -> 
     """Mean over the segments' frames of the mean unsigned distance of their body contact vertices
     to the object's surface [cm] (exact signed distance, ``geometry.metrics.MeshSDF``); None
     without segments."""
-    from hahoi_batch.contact.proposals import to_object_frame
+    from hahoi_batch.contact.metrics import signed_distances
     from hahoi_batch.geometry.metrics import MeshSDF
 
     if not proposals.segments:
         return None
     sdf = MeshSDF(mesh.vertices, mesh.faces)
-    b = traj.body
     per_frame = []
     for seg in proposals.segments:
-        frames = np.arange(seg.start, seg.end)
-        v = body.forward(b.shape, b.root_pos[frames], b.joint_rot[frames], with_vertices=True).vertices[:, seg.body_vertices]
-        per_frame.extend(np.abs(sdf(to_object_frame(v, traj, frames))).mean(1))
+        d = signed_distances(body, traj, sdf, np.arange(seg.start, seg.end), seg.body_vertices)
+        per_frame.extend(np.abs(d).mean(1))
     return float(np.mean(per_frame) * 100.0)
 
 

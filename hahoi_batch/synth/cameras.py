@@ -31,6 +31,8 @@ import zlib
 
 import numpy as np
 
+from hahoi_batch.geometry.camera import project  # noqa: F401 - re-exported for the synthetic camera checks
+
 from hahoi_batch.geometry import rotations as rot
 from hahoi_batch.structures import Camera, Sequence
 
@@ -62,22 +64,6 @@ def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     z = _unit(np.asarray(target, np.float64) - np.asarray(eye, np.float64))
     x = _unit(np.cross(z, _UP))
     return np.stack([x, np.cross(z, x), z], axis=-2)
-
-
-def project(points: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
-    """Project per-frame world points (T, N, 3) [m] with ``camera`` (T frames).
-
-    Returns pixel coordinates (T, N, 2) [px] (continuous: pixel (col, row) covers
-    [col, col + 1) x [row, row + 1)) and camera depth (T, N) [m] along the optical axis.
-    """
-    p = np.asarray(points, np.float64)
-    e = np.asarray(camera.world_to_camera, np.float64)
-    pc = np.einsum("tij,tnj->tni", e[:, :, :3], p) + e[:, None, :, 3]
-    k = np.asarray(camera.intrinsics, np.float64)[:, None]
-    z = pc[..., 2]
-    safe = np.where(np.abs(z) > 1e-9, z, 1e-9)
-    uv = np.stack([k[..., 0] * pc[..., 0] / safe + k[..., 2], k[..., 1] * pc[..., 1] / safe + k[..., 3]], -1)
-    return uv, z
 
 
 def in_frame(camera: Camera, focus: np.ndarray, margin: float = MARGIN) -> np.ndarray:
