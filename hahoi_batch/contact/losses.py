@@ -16,9 +16,18 @@ CM2 = 1.0e4
 
 
 def nearest_sq(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """(T, N, 3), (T, M, 3) -> (T, N) squared distance of each point of ``a`` to its nearest in ``b`` [cm^2]."""
-    d = (a * a).sum(-1)[..., None] - 2.0 * a @ b.transpose(-1, -2) + (b * b).sum(-1)[..., None, :]
-    return d.clamp(min=0.0).min(-1).values
+    """(T, N, 3), (T, M, 3) -> (T, N) squared distance of each point of ``a`` to its nearest in ``b`` [m^2].
+
+    The nearest neighbours are searched without autograd and the distances of the chosen pairs
+    recomputed with it: the same value and (sub)gradient as a min over all pairs, without keeping
+    the (T, N, M) distance table for the backward pass."""
+    with torch.no_grad():
+        # |a - b|^2 - |a|^2 = [a, 1] . [-2b, |b|^2]: one product of 4-vectors per pair, no (T, N, M) temporaries
+        aa = torch.cat([a, torch.ones_like(a[..., :1])], -1)
+        bb = torch.cat([-2.0 * b, (b * b).sum(-1, keepdim=True)], -1)
+        idx = (aa @ bb.transpose(-1, -2)).argmin(-1)  # (T, N)
+    nearest = torch.gather(b, -2, idx[..., None].expand(*idx.shape, b.shape[-1]))
+    return ((a - nearest) ** 2).sum(-1)
 
 
 def chamfer_contact(body: torch.Tensor, obj: torch.Tensor) -> torch.Tensor:

@@ -88,12 +88,6 @@ def _band(body, traj: Trajectory, sdf, band: float, limit: int) -> tuple[np.ndar
     return ids, np.stack([t, k], 1)
 
 
-def _to_object(x: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
-    """R^T x for offsets from the object's origin x (..., 3) and rotations R broadcasting as (..., 3, 3),
-    as multiply-adds (3x3 matmuls are slow on the CPU)."""
-    return (x[..., :, None] * R).sum(-2)
-
-
 def _to_world(points: torch.Tensor, p: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
     """Object-frame points (M, 3) at poses p (T, 3), R (T, 3, 3) -> world (T, M, 3)."""
     return (R[:, None] * points[None, :, None, :]).sum(-1) + p[:, None]
@@ -132,6 +126,7 @@ class _Scene:
         col = {int(v): k for k, v in enumerate(ids)}
         band_cols = np.array([col[int(v)] for v in band], dtype=np.int64)
         self.pen_frames = torch.as_tensor(pairs[:, 0], dtype=torch.long, device=device)  # (P,)
+        self.band_cols = torch.as_tensor(band_cols, dtype=torch.long, device=device)  # (B,)
         self.pen_cols = torch.as_tensor(band_cols[pairs[:, 1]], dtype=torch.long, device=device)  # (P,)
         self.hand_cols = torch.as_tensor([col[int(v)] for v in hands], dtype=torch.long, device=device)
         in_contact = np.zeros(len(ids), bool)
@@ -212,9 +207,17 @@ class _Scene:
         with torch.no_grad():
             return self._local(arm_aa, wrist_aa, coeffs).cpu().numpy()
 
-    def in_object(self, v: torch.Tensor, p: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
-        """World points (T, N, 3) -> object frame."""
-        return _to_object(v - p[:, None], R[:, None])
+    def signed(self, v: torch.Tensor, p: torch.Tensor, R: torch.Tensor, cols: torch.Tensor | None = None,
+               base: torch.Tensor | None = None) -> torch.Tensor:
+        """The object's signed distance [m] of the vertex table (T, N, 3) at poses p (T, 3), R (T, 3, 3):
+        (T, N). One transform and one grid query per iteration, shared by the contact,
+        penetration and repulsion terms (their vertex sets together cover the table). ``cols``:
+        query only these columns and take the others from ``base`` (T, N) (default 0), for
+        stages in which the rest cannot change or is not used."""
+        if cols is None:
+            return self.sdf.query(torch.bmm(v - p[:, None], R))  # row vectors: (v - p)^T R = (R^T (v - p))^T
+        d = self.sdf.query(torch.bmm(v[:, cols] - p[:, None], R))
+        return (v.new_zeros(v.shape[:2]) if base is None else base).index_copy(1, cols, d)
 
     def contact_nn(self, v, p, R) -> torch.Tensor:
         total = v.new_zeros(())
@@ -223,10 +226,11 @@ class _Scene:
             total = total + losses.chamfer_contact(v[sl][:, cols], obj)
         return total
 
-    def contact_sdf(self, v, p, R) -> torch.Tensor:
-        total = v.new_zeros(())
+    def contact_sdf(self, d: torch.Tensor) -> torch.Tensor:
+        """SDF contact of each segment's body vertices; d: ``signed`` (T, N)."""
+        total = d.new_zeros(())
         for sl, cols, _ in self.segments:
-            total = total + losses.sdf_contact(self.sdf.query(self.in_object(v[sl][:, cols], p[sl], R[sl])))
+            total = total + losses.sdf_contact(d[sl][:, cols])
         return total
 
     def coverage(self, v, p, R) -> torch.Tensor:
@@ -236,11 +240,10 @@ class _Scene:
             total = total + losses.coverage(obj, v[sl][:, self.hand_cols])
         return total
 
-    def penetration(self, v, p, R) -> torch.Tensor:
-        """Sum over the (frame, vertex) pairs of max(0, -sdf)^2 per frame, averaged over frames [cm^2]."""
-        f = self.pen_frames
-        local = _to_object(v[f, self.pen_cols] - p[f], R[f])  # (P, 3)
-        return losses.penetration(self.sdf.query(local)[None]) * (1.0 / self.num_frames)
+    def penetration(self, d: torch.Tensor) -> torch.Tensor:
+        """Sum over the (frame, vertex) pairs of max(0, -sdf)^2 per frame, averaged over frames [cm^2];
+        d: ``signed`` (T, N)."""
+        return losses.penetration(d[self.pen_frames, self.pen_cols][None]) * (1.0 / self.num_frames)
 
     def anchor(self, p, R) -> torch.Tensor:
         x = _to_world(self.anchor_points, p, R)
@@ -293,7 +296,7 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
 
     def stage1():
         p = scene.p0 + (scene.reach * depth)[:, None] * scene.ray
-        return (c.w_contact * scene.contact_nn(v_fixed, p, R_fixed) + c.w_penetration * scene.penetration(v_fixed, p, R_fixed)
+        return (c.w_contact * scene.contact_nn(v_fixed, p, R_fixed) + c.w_penetration * scene.penetration(scene.signed(v_fixed, p, R_fixed, scene.band_cols))
                 + c.w_temporal * losses.temporal(p, CM))
 
     _adam([{"params": [depth], "lr": c.lr}], c.iterations, stage1, "depth", report)
@@ -305,7 +308,7 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
 
     def stage2():
         p, R = scene.pose(trans, omega)
-        return (c.w_contact * scene.contact_nn(v_fixed, p, R) + c.w_penetration * scene.penetration(v_fixed, p, R)
+        return (c.w_contact * scene.contact_nn(v_fixed, p, R) + c.w_penetration * scene.penetration(scene.signed(v_fixed, p, R, scene.band_cols))
                 + c.w_temporal_trans * losses.temporal(p, CM) + c.w_temporal_rot * losses.temporal(R) + c.w_anchor * scene.anchor(p, R))
 
     _adam([{"params": [trans], "lr": c.lr_trans}, {"params": [omega], "lr": c.lr_rot}], c.iterations, stage2, "object_pose", report)
@@ -321,7 +324,8 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
         p, R = scene.pose(trans, omega)
         v, joints = scene.body_vertices(arm_aa, wrist_aa, coeffs)
         jw = joints[:, watched]
-        return (c.w_contact * scene.contact_sdf(v, p, R) + c.w_penetration * scene.penetration(v, p, R)
+        d = scene.signed(v, p, R)
+        return (c.w_contact * scene.contact_sdf(d) + c.w_penetration * scene.penetration(d)
                 + c.w_temporal_trans * losses.temporal(p, CM) + c.w_temporal_rot * losses.temporal(R) + c.w_anchor * scene.anchor(p, R)
                 + c.w_body_anchor * losses.CM2 * ((jw - j0) ** 2).sum(-1).mean() + c.w_body_temporal * losses.temporal(jw, CM))
 
@@ -338,14 +342,17 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
     coeffs = [c0.clone().requires_grad_(True) for c0 in scene.coeffs0]
     stdev = [torch.as_tensor(np.asarray(pr.stdev, np.float32), device=device) for pr in priors]
 
+    with torch.no_grad():
+        d_fixed = scene.signed(scene.v0, p_fixed, R_obj)  # the vertices that do not follow the hands keep theirs
+
     def stage4():
         v, _ = scene.body_vertices(None, wrist_aa, coeffs)
-        loss = (c.w_contact * scene.contact_sdf(v, p_fixed, R_obj) + c.w_coverage * scene.coverage(v, p_fixed, R_obj)
-                + c.w_penetration * scene.penetration(v, p_fixed, R_obj)
+        d = scene.signed(v, p_fixed, R_obj, scene.moving_cols, d_fixed)
+        loss = (c.w_contact * scene.contact_sdf(d) + c.w_coverage * scene.coverage(v, p_fixed, R_obj)
+                + c.w_penetration * scene.penetration(d)
                 + c.w_temporal * (losses.temporal(wrist_aa) + sum(losses.temporal(k) for k in coeffs)))
         if len(scene.non_contact_hand_cols):
-            loss = loss + c.w_repulsion * losses.repulsion(sdf.query(scene.in_object(v[:, scene.non_contact_hand_cols], p_fixed, R_obj)),
-                                                           c.repulsion_m)
+            loss = loss + c.w_repulsion * losses.repulsion(d[:, scene.non_contact_hand_cols], c.repulsion_m)
         return loss + c.w_pca * sum(losses.pca_prior(k, s) for k, s in zip(coeffs, stdev))
 
     _adam([{"params": [wrist_aa, *coeffs], "lr": c.lr}], c.iterations, stage4, "hands", report)

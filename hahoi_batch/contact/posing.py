@@ -83,15 +83,19 @@ class BodyPosing:
         offsets = rest.joints - rest.joints[np.maximum(parents, 0)]
         self._offsets = t(offsets)  # (J, 3)
 
-        # Linear blend skinning as two dense products: v = (sum_j W_nj G_j) v_rest + sum_j W_nj (x_j - G_j rest_j)
-        # over the joints that skin these vertices (a few dozen), instead of a gather per influence.
+        # Linear blend skinning as one GEMM per frame over the joints that skin these vertices (a few
+        # dozen): v_n = sum_j W_nj (G_j (r_n - rest_j) + x_j) = sum_j [W_nj r_n, W_nj] . [G_j^T ; c_j]
+        # with c_j = x_j - G_j rest_j, so the rest vertices r_n fold into the weights and the product
+        # gives the vertices directly, instead of per-vertex matrices applied after.
         idx, w = rest.skin_indices[self.vertices], rest.skin_weights[self.vertices]  # (N, K)
         used = np.unique(idx)
-        dense = np.zeros((len(self.vertices), len(used)), np.float32)
-        np.add.at(dense, (np.arange(len(self.vertices))[:, None].repeat(idx.shape[1], 1), np.searchsorted(used, idx)), w)
+        N, U = len(self.vertices), len(used)
+        dense = np.zeros((N, U), np.float64)
+        np.add.at(dense, (np.arange(N)[:, None].repeat(idx.shape[1], 1), np.searchsorted(used, idx)), w)
+        r = rest.vertices[self.vertices].astype(np.float64)  # (N, 3)
+        weights = np.concatenate([(dense[:, :, None] * r[:, None, :]).reshape(N, U * 3), dense], 1)  # (N, 4U)
         self._skin_joints = torch.as_tensor(used, dtype=torch.long, device=self.device)
-        self._skin_w = t(dense)  # (N, U)
-        self._rest_v = t(rest.vertices[self.vertices])  # (N, 3)
+        self._skin_w = t(weights.astype(np.float32))  # (N, 4U): columns (j, b) for G_j[:, b], then j for c_j
         self._rest_j = t(rest.joints[used])  # (U, 3)
         v0 = posed.vertices[:, self.vertices] if vertices0 is None else vertices0
         with torch.no_grad():
@@ -99,13 +103,15 @@ class BodyPosing:
         self._residual = t(v0) - blend0  # the model's own skinning minus the blend, at tau0
 
     def _skin(self, world: torch.Tensor, joints: torch.Tensor) -> torch.Tensor:
+        """world (T, J, 3, 3), joints (T, J, 3) -> the blend's vertices (T, N, 3)."""
         G = world[:, self._skin_joints]  # (T, U, 3, 3)
         c = joints[:, self._skin_joints] - _mv(G, self._rest_j)  # (T, U, 3)
         T, U = G.shape[:2]
-        # one GEMM over all frames: (N, U) @ (U, T * 12)
-        blend = self._skin_w @ torch.cat([G.reshape(T, U, 9), c], -1).transpose(0, 1).reshape(U, T * 12)
-        blend = blend.reshape(-1, T, 12).transpose(0, 1)  # (T, N, 12)
-        return _mv(blend[..., :9].reshape(T, -1, 3, 3), self._rest_v) + blend[..., 9:]
+        # rows (j, b) hold G_j[:, b] (column b of G_j), then rows j hold c_j: (T, 4U, 3)
+        M = torch.cat([G.transpose(-1, -2).reshape(T, U * 3, 3), c], 1)
+        # one GEMM over all frames: (N, 4U) @ (4U, T * 3)
+        v = self._skin_w @ M.transpose(0, 1).reshape(4 * U, T * 3)
+        return v.reshape(-1, T, 3).transpose(0, 1)
 
     def forward(self, free_local: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """free_local: (T, F, 3, 3) local rotations of the free joints -> (vertices (T, N, 3) [m],

@@ -81,3 +81,14 @@ def test_nearest_sq_matches_brute_force():
     a, b = torch.rand(2, 7, 3), torch.rand(2, 11, 3)
     brute = ((a[:, :, None] - b[:, None]) ** 2).sum(-1).min(-1).values
     np.testing.assert_allclose(losses.nearest_sq(a, b).numpy(), brute.numpy(), atol=1e-6)
+
+
+def test_nearest_sq_gradient_matches_brute_force():
+    """The pairs are searched without autograd; the gradient is still the min's."""
+    a, b = torch.rand(2, 7, 3, dtype=torch.float64), torch.rand(2, 11, 3, dtype=torch.float64)
+    a1, b1 = a.clone().requires_grad_(True), b.clone().requires_grad_(True)
+    losses.nearest_sq(a1, b1).sum().backward()
+    a2, b2 = a.clone().requires_grad_(True), b.clone().requires_grad_(True)
+    ((a2[:, :, None] - b2[:, None]) ** 2).sum(-1).min(-1).values.sum().backward()
+    np.testing.assert_allclose(a1.grad.numpy(), a2.grad.numpy(), atol=1e-12)
+    np.testing.assert_allclose(b1.grad.numpy(), b2.grad.numpy(), atol=1e-12)
