@@ -1,14 +1,18 @@
-"""Video decoding with PyAV: metadata, rotation, variable frame rate, streaming frames.
+"""Video decoding and encoding with PyAV: metadata, rotation, variable frame rate, streaming frames.
 
 Frames are yielded upright (rotation metadata applied) in their original resolution; the
 presentation time of every frame is kept, so variable-frame-rate sources keep their timing.
+:func:`frames_at` reads a few frames of a long video (seeking past the gaps, scaled on decoding);
+:class:`VideoWriter` encodes H.264 MP4 one frame at a time.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -148,3 +152,109 @@ def iter_frames(path: str | Path, rotation: int | None = None) -> Iterator[tuple
             yield i, t - t0, img
     finally:
         container.close()
+
+
+SEEK_GAP_S = 5.0
+""":func:`frames_at` seeks (to the keyframe before the next wanted time) when that time lies more
+than this many seconds [s] past the last decoded frame; shorter gaps are decoded through."""
+
+
+def frames_at(path: str | Path, times, size: tuple[int, int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
+    """Yield ``(k, upright RGB uint8 frame (h, w, 3))`` for each wanted time ``times[k]``.
+
+    times: (N,) non-decreasing presentation times [s] from the first frame (as in :func:`probe`
+        and a trajectory's ``source_time``); each gets the first frame at or after it (within a
+        quarter of a frame interval). Times past the last frame get nothing.
+    size: (w, h) [px] of the upright output (scaled while decoding), or None for the original.
+
+    Only the wanted frames are converted to pixels, and gaps longer than ``SEEK_GAP_S`` are
+    skipped by seeking, so a few frames of a long 4K video cost little. Raises InputError as
+    :func:`probe` does for unreadable files.
+    """
+    want = np.asarray(times, np.float64).reshape(-1)
+    if np.any(np.diff(want) < 0):
+        raise ValueError("frames_at: times must be non-decreasing")
+    container = _open(Path(path))
+    try:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        rate = stream.average_rate or stream.guessed_rate
+        tol = 0.25 / float(rate) if rate else 1e-3
+        tb = float(stream.time_base) if stream.time_base else None
+        t0 = rotation = None
+        k, last = 0, -math.inf
+        hold = -math.inf  # no new seek before decoding reaches the last seek's target: it would land there again
+        while k < len(want):
+            seek_to = None
+            for frame in container.decode(stream):
+                if t0 is None:
+                    rotation = _rotation(stream, frame)
+                    t0 = float(frame.time) if frame.time is not None else 0.0
+                t = (float(frame.time) - t0) if frame.time is not None else last + 2 * tol  # no timestamps: in order
+                last = t
+                while k < len(want) and t >= want[k] - tol:
+                    yield k, _upright(frame, rotation, size)
+                    k += 1
+                if k == len(want):
+                    return
+                if tb and frame.time is not None and want[k] - t > SEEK_GAP_S and t >= hold:
+                    seek_to = want[k]
+                    break
+            if seek_to is None:
+                return  # the video ended before the remaining times
+            hold = seek_to - 1.0
+            container.seek(int((t0 + hold) / tb), stream=stream, backward=True, any_frame=False)
+    finally:
+        container.close()
+
+
+def _upright(frame, rotation: int, size: tuple[int, int] | None) -> np.ndarray:
+    """RGB pixels of a decoded frame, rotated upright and scaled to ``size`` (w, h) on the way."""
+    if size is None:
+        img = frame.to_ndarray(format="rgb24")
+    else:
+        w, h = (size[1], size[0]) if rotation in (90, 270) else size  # the stored frame is not rotated yet
+        img = frame.reformat(width=int(w), height=int(h), format="rgb24").to_ndarray()
+    if rotation:
+        img = np.ascontiguousarray(np.rot90(img, k=-rotation // 90))
+    return img
+
+
+class VideoWriter:
+    """H.264 MP4 encoder (libx264, yuv420p): :meth:`write` one RGB frame (H, W, 3) uint8 at a time.
+
+    width, height [px] must be even (yuv420p); fps [1/s]; crf: libx264 constant rate factor (18
+    is visually about lossless, 23 libx264's default, higher is smaller).
+    """
+
+    def __init__(self, path: str | Path, width: int, height: int, fps: float, crf: int = 18):
+        import av
+
+        if width % 2 or height % 2:
+            raise ValueError(f"video size must be even (yuv420p), got {width}x{height}")
+        self._av = av
+        self._container = av.open(str(path), "w", format="mp4")
+        self._stream = self._container.add_stream("libx264", rate=Fraction(fps).limit_denominator(100_000))
+        self._stream.width, self._stream.height, self._stream.pix_fmt = width, height, "yuv420p"
+        self._stream.options = {"crf": str(int(crf)), "preset": "veryfast"}
+
+    def write(self, rgb: np.ndarray) -> None:
+        frame = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
+        for packet in self._stream.encode(frame):
+            self._container.mux(packet)
+
+    def close(self) -> None:
+        """Flush the encoder and finish the file."""
+        if self._container is None:
+            return
+        for packet in self._stream.encode():
+            self._container.mux(packet)
+        self._container.close()
+        self._container = None
+
+    def abort(self) -> None:
+        """Close the file without flushing (after an error; the file is discarded)."""
+        if self._container is not None:
+            with contextlib.suppress(Exception):
+                self._container.close()
+            self._container = None

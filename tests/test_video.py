@@ -89,3 +89,60 @@ def test_no_video_stream(tmp_path):
 def test_real_samples():
     info = probe(SAMPLES / "table_lift.mp4")
     assert info.frame_count > 100 and info.fps == pytest.approx(30)
+
+
+def _write_counter_video(path, frames, size=(64, 48), fps=30, gop=None):
+    """Frame i has grey level (i * 7) % 200 + 20 everywhere, written by VideoWriter (libx264)."""
+    from hahoi_batch.video import VideoWriter
+
+    w = VideoWriter(path, size[0], size[1], fps, crf=0)
+    if gop is not None:
+        w._stream.codec_context.gop_size = gop
+    for i in range(frames):
+        w.write(np.full((size[1], size[0], 3), (i * 7) % 200 + 20, np.uint8))
+    w.close()
+
+
+def _level(i):
+    return (i * 7) % 200 + 20
+
+
+def test_video_writer_round_trip(tmp_path):
+    from hahoi_batch.video import VideoWriter
+
+    p = tmp_path / "w.mp4"
+    _write_counter_video(p, 15)
+    info = probe(p)
+    assert (info.width, info.height, info.frame_count) == (64, 48, 15) and info.fps == pytest.approx(30)
+    with pytest.raises(ValueError, match="even"):
+        VideoWriter(tmp_path / "odd.mp4", 63, 48, 30)
+
+
+def test_frames_at_picks_the_wanted_frames_scaled_and_seeks_over_gaps(tmp_path):
+    from hahoi_batch.video import frames_at
+
+    p = tmp_path / "long.mp4"
+    fps, n = 30, 900  # 30 s with a keyframe every 2 s: the 5 s gaps below are seeked over
+    _write_counter_video(p, n, fps=fps, gop=60)
+    wanted = [0, 1, 200, 201, 500, 899]
+    got = list(frames_at(p, [i / fps for i in wanted], size=(32, 24)))
+    assert [k for k, _ in got] == list(range(len(wanted)))
+    for (k, img), i in zip(got, wanted):
+        assert img.shape == (24, 32, 3) and abs(int(np.median(img)) - _level(i)) <= 2, (i, np.median(img))
+    # times past the end get nothing; full size when no size is given
+    tail = list(frames_at(p, [899 / fps, 1000.0]))
+    assert len(tail) == 1 and tail[0][1].shape == (48, 64, 3)
+    with pytest.raises(ValueError, match="non-decreasing"):
+        list(frames_at(p, [1.0, 0.5]))
+    with pytest.raises(InputError, match="file not found"):
+        list(frames_at(tmp_path / "missing.mp4", [0.0]))
+
+
+def test_frames_at_rotated_video(tmp_path):
+    from hahoi_batch.video import frames_at
+
+    p = tmp_path / "r.mp4"
+    _write_video(p, frames=6, size=(64, 48), rotate=90)
+    rot = probe(p).rotation
+    (k, img), = frames_at(p, [0.0], size=(24, 32) if rot in (90, 270) else (32, 24))
+    assert k == 0 and img.shape == ((32, 24, 3) if rot in (90, 270) else (24, 32, 3))

@@ -34,6 +34,7 @@ positions into the existing ``wp.Mesh`` and refits its BVH instead of rebuilding
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -268,14 +269,18 @@ class Scene:
         if rebuilt and self._appearance_ready:  # the vertex count may have changed
             self._build_appearance()
 
-    def update(self, index: int, *, vertices=None, pose=None) -> None:
+    def update(self, index: int, *, vertices=None, pose=None, vertex_colors=None) -> None:
         """Change mesh ``index``: new ``vertices`` (V, 3) / (B, V, 3) [m, local frame] (same
-        shape as before: points copied and BVH refitted; otherwise rebuilt) and/or a new
-        ``pose`` (7,) / (B, 7) world_from_local."""
+        shape as before: points copied and BVH refitted; otherwise rebuilt), a new ``pose``
+        (7,) / (B, 7) world_from_local and/or new ``vertex_colors`` (V, 3) (float in [0, 1] or
+        uint8; the appearance tables are uploaded again, so change them only when they differ)."""
         if vertices is not None:
             self._set_geometry(index, vertices)
         if pose is not None:
             self._poses[index] = _pose_rows(pose)
+        if vertex_colors is not None:
+            self.meshes[index] = dataclasses.replace(self.meshes[index], vertex_colors=vertex_colors)
+            self._build_appearance()
 
     # --- appearance ---------------------------------------------------------------------------
 

@@ -62,7 +62,6 @@ from collections import Counter, deque
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -71,6 +70,7 @@ from hahoi_batch import layout
 from hahoi_batch.geometry import render as R
 from hahoi_batch.structures import Camera, Sequence, replace
 from hahoi_batch.synth import cameras
+from hahoi_batch.video import VideoWriter
 
 PERSON, OBJECT, GROUND, WALL = 1, 2, 3, 4
 """Instance ids of the rendered meshes (-1 = sky)."""
@@ -384,40 +384,6 @@ def _add_array(archive: zipfile.ZipFile, name: str, value) -> None:
         np.lib.format.write_array(f, np.asarray(value), allow_pickle=False)
 
 
-class _VideoWriter:
-    """H.264 (yuv420p) encoder: ``write`` one RGB frame (H, W, 3) uint8 at a time."""
-
-    def __init__(self, path: Path, width: int, height: int, fps: float):
-        import av
-
-        self._container = av.open(str(path), "w", format="mp4")
-        self._stream = self._container.add_stream("libx264", rate=Fraction(fps).limit_denominator(100_000))
-        self._stream.width, self._stream.height, self._stream.pix_fmt = width, height, "yuv420p"
-        self._stream.options = {"crf": str(CRF), "preset": "veryfast"}
-        self._av = av
-
-    def write(self, rgb: np.ndarray) -> None:
-        frame = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
-        for packet in self._stream.encode(frame):
-            self._container.mux(packet)
-
-    def close(self) -> None:
-        """Flush the encoder and finish the file."""
-        if self._container is None:
-            return
-        for packet in self._stream.encode():
-            self._container.mux(packet)
-        self._container.close()
-        self._container = None
-
-    def abort(self) -> None:
-        """Close the file without flushing (after an error; the file is discarded)."""
-        if self._container is not None:
-            with contextlib.suppress(Exception):
-                self._container.close()
-            self._container = None
-
-
 # --- readers ---------------------------------------------------------------------------------
 
 
@@ -592,7 +558,7 @@ def render_sequence(
         video_tmp = stack.enter_context(atomic.atomic_path(paths["video"]))
         masks_tmp = stack.enter_context(atomic.atomic_path(paths["masks"]))
         depth_tmp = stack.enter_context(atomic.atomic_path(paths["depth"]))
-        video = _VideoWriter(video_tmp, W, H, seq.fps)
+        video = VideoWriter(video_tmp, W, H, seq.fps, crf=CRF)
         stack.callback(video.abort)  # after an error: close the handles, then drop the temporaries
         masks_zip = stack.enter_context(zipfile.ZipFile(masks_tmp, "w", zipfile.ZIP_DEFLATED, compresslevel=6))
         depth_zip = stack.enter_context(zipfile.ZipFile(depth_tmp, "w", zipfile.ZIP_DEFLATED, compresslevel=1))

@@ -348,3 +348,19 @@ def test_input_errors():
         )
     with pytest.raises(ValueError):
         R.Texture("marble")
+
+
+def test_update_vertex_colors_recolours_a_kept_scene():
+    cam = look_at((0.0, -3.0, 1.0), (0.0, 0.0, 0.0))
+    K = np.array([80.0, 80.0, 40.0, 30.0])
+    v, f = R.box_mesh((0.3, 0.3, 0.3))
+    red, blue = np.zeros((8, 3), np.uint8), np.zeros((8, 3), np.uint8)
+    red[:, 0], blue[:, 2] = 255, 255
+    scene = R.Scene([R.RenderMesh(v, f, instance_id=1, vertex_colors=red, pose=pose((0.0, 0.0, 0.8)))])
+    before = R.render(scene, K, cam, 80, 60)
+    scene.update(0, vertex_colors=blue)
+    after = R.render(scene, K, cam, 80, 60)
+    fresh = R.render([R.RenderMesh(v, f, instance_id=1, vertex_colors=blue, pose=pose((0.0, 0.0, 0.8)))], K, cam, 80, 60)
+    hit = after["instance"] == 1
+    assert hit.any() and np.all(before["rgb"][hit][:, 2] == 0) and np.all(after["rgb"][hit][:, 0] == 0)
+    np.testing.assert_array_equal(after["rgb"], fresh["rgb"])
