@@ -122,6 +122,27 @@ def _cmd_inspect(args) -> int:
     return 0
 
 
+def _cmd_preview(args) -> int:
+    from hahoi_batch.dataset import open_dataset
+    from hahoi_batch.review.config import PreviewConfig
+    from hahoi_batch.review.preview import preview_dataset
+
+    root = Path(args.path)
+    name = open_dataset(root.parent.parent if (root / "manifest.json").is_file() else root).body_model.name
+    overrides = {k: v for k, v in (("max_frames", args.max_frames), ("height", args.height), ("device", args.device)) if v is not None}
+    files = preview_dataset(args.path, args.sequence, args.out, PreviewConfig(**overrides),
+                            body=_body(name, args.body_model_dir, args.body_gender), log=print)
+    print(f"{len(files)} previews written")
+    return 0
+
+
+def _cmd_report(args) -> int:
+    from hahoi_batch.review.report import write_report
+
+    print(f"report: {write_report(args.output)}")
+    return 0
+
+
 def _cmd_export(args) -> int:
     from hahoi_batch.dataset import open_dataset
     from hahoi_batch.export.formats import FORMATS, export_sequence
@@ -405,6 +426,20 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("inspect", help="summarise a dataset: counts, durations, QC distribution")
     i.add_argument("path")
     i.set_defaults(func=_cmd_inspect)
+
+    pv = sub.add_parser("preview", help="render each sequence's preview: MP4 + contact sheet (overlay on the video, 3D view, kinematic vs physics)")
+    _add_body_args(pv, choose=False)
+    pv.add_argument("path", help="dataset root or one shard directory (shards/shard-NNNNN)")
+    pv.add_argument("--sequence", nargs="+", metavar="ID", help="only these sequences (default: all)")
+    pv.add_argument("--out", help="output directory (default: ROOT/previews, where the report looks)")
+    pv.add_argument("--max-frames", type=int, help="at most this many frames per preview (default 120)")
+    pv.add_argument("--height", type=int, help="panel height in pixels (default 240)")
+    pv.add_argument("--device", help="Warp device of the renderer: cpu | cuda:0 (default: Warp's)")
+    pv.set_defaults(func=_cmd_preview)
+
+    rp = sub.add_parser("report", help="write OUTPUT/report.html: status, stage timing, QC histograms, failures, preview thumbnails")
+    rp.add_argument("output", help="a job's output (dataset root)")
+    rp.set_defaults(func=_cmd_report)
 
     e = sub.add_parser("export", help="export a dataset to motion-imitation formats")
     _add_body_args(e, choose=False)

@@ -20,6 +20,7 @@ from hahoi_batch.configbase import Resources, StageConfig, Strict  # noqa: F401 
 from hahoi_batch.corpus import Corpus, output_inside_corpus
 from hahoi_batch.export.config import ExportConfig
 from hahoi_batch.layout import SEQUENCE_ID_PATTERN
+from hahoi_batch.review.config import PreviewConfig
 from hahoi_batch.stages.contact_config import ContactConfig
 from hahoi_batch.stages.human_config import HumanConfig
 from hahoi_batch.stages.ingest_config import IngestConfig
@@ -104,6 +105,7 @@ class Job(Strict):
     retries: Retries = Retries()
     ray: RayConfig = RayConfig()
     progress_interval_s: float = Field(5.0, gt=0, description="Seconds between progress lines when not on a terminal.")
+    previews: PreviewConfig = Field(PreviewConfig(), description="Per-sequence previews (MP4 + contact sheet) under <output>/previews, linked from report.html.")
     evaluate_against: str | None = Field(None, description="Ground-truth dataset to score the output against after conversion (benchmark jobs).")
     testing: Testing = Testing()
 

@@ -34,7 +34,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("hahoi_batch.stages",),  # the per-sequence stages and their configs
     ("hahoi_batch.dataset",),  # the dataset reader
     ("hahoi_batch.export",),  # the dataset writer (its USD scenes replay through the reader)
-    ("hahoi_batch.validate", "hahoi_batch.evaluate", "hahoi_batch.inspect", "hahoi_batch.behave"),  # tools on datasets
+    ("hahoi_batch.validate", "hahoi_batch.evaluate", "hahoi_batch.inspect", "hahoi_batch.behave",
+     "hahoi_batch.review"),  # tools on datasets: validation, scores, summaries, previews and the report
     ("hahoi_batch.corpus", "hahoi_batch.config"),  # the job: corpus and the composition of the stage configs
     ("hahoi_batch.runner",),  # local and Ray execution of a job
     ("hahoi_batch.cli",),

@@ -59,6 +59,27 @@ def write_shard(job: Job, index: int, records: list[SequenceRecord]) -> dict:
     return {"index": index, "sequences": info.sequences, "frames": info.frames, "seconds": time.perf_counter() - t0, "reused": False}
 
 
+def write_preview(job: Job, rec: SequenceRecord) -> dict:
+    """Render one converted sequence's preview into ``<output>/previews`` (a Ray task). A preview
+    never fails the job: an error comes back as ``{"ok": False, "error": ...}``."""
+    from hahoi_batch.review.preview import PREVIEW_DIR, source_video
+    from hahoi_batch.review.preview import write_preview as render
+
+    t0 = time.perf_counter()
+    try:
+        seq = pipeline.load_final(rec, job)
+        video = source_video(rec.local_path or rec.uri) if rec.kind == "video" else None
+        files = render(seq, pipeline.body_model(job.body_model), Path(job.output) / PREVIEW_DIR, job.previews, video)
+        return {"sequence_id": rec.sequence_id, "ok": True, "frames": files.frames, "seconds": time.perf_counter() - t0}
+    except Exception as e:  # noqa: BLE001 - reported in job_report.json and the HTML report
+        return {"sequence_id": rec.sequence_id, "ok": False, "error": f"{type(e).__name__}: {e}",
+                "seconds": time.perf_counter() - t0}
+
+
+def _wants_preview(job: Job, rec: SequenceRecord) -> bool:
+    return job.previews.enabled and rec.ok and (rec.kind == "video" or job.previews.synthetic)
+
+
 def _init_ray(job: Job):
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     import ray
@@ -161,6 +182,7 @@ def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Sta
     step_t = {s.name: ray.remote(pipeline.step).options(**_options(s.resources_of(job))) for s in chained[1:]}
     batch_t = ray.remote(pipeline.step_batch).options(**_options(last.resources_of(job)))
     shard_t = ray.remote(write_shard).options(**_options(job.stages.export.resources))
+    preview_t = ray.remote(write_preview).options(num_cpus=1, max_retries=SYSTEM_RETRIES, retry_exceptions=False)
     job_ref = ray.put(job)
     cpus = int(ray.cluster_resources().get("CPU", 1))
     max_in_flight = job.ray.max_in_flight or max(2, 2 * cpus)
@@ -168,9 +190,12 @@ def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Sta
     remaining = collections.Counter(index for index, _ in todo)
     ok_records: dict[int, list[SequenceRecord]] = collections.defaultdict(list)
     in_flight: dict = {}  # last chained ref -> shard index
+    chains: dict = {}  # last chained ref -> [(stage name, ref)] of its steps, for the progress line
     waiting: list[tuple[int, SequenceRecord]] = []  # records waiting for a batch of the last stage
     batches: dict = {}  # batch ref -> shard indices
     shard_refs: dict = {}
+    preview_refs: dict = {}  # preview ref -> sequence id
+    previews = {"written": 0, "failed": [], "seconds": 0.0}
     shard_stats = {"written": 0, "reused": 0, "skipped": skipped_shards, "seconds": 0.0}
     queue = collections.deque(todo)
     interrupted = False
@@ -187,34 +212,67 @@ def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Sta
             ok_records[index].append(rec)
         remaining[index] -= 1
         if remaining[index] == 0:  # written even when empty: it records the shard as done
-            shard_refs[shard_t.remote(job_ref, index, ok_records.pop(index, []))] = index
+            recs = ok_records.pop(index, [])
+            shard_refs[shard_t.remote(job_ref, index, recs)] = (index, recs)
+
+    def stages_running() -> dict[str, int]:
+        """Sequences per stage now running (or waiting for resources), in graph order."""
+        steps = [ref for chain in chains.values() for _, ref in chain]
+        done = set(ray.wait(steps, num_returns=len(steps), timeout=0)[0]) if steps else set()
+        counts = collections.Counter()
+        for chain in chains.values():
+            counts[next((name for name, ref in chain if ref not in done), chain[-1][0])] += 1
+        for recs in batches.values():
+            counts[last.name] += len(recs)
+        if waiting:
+            counts[f"{last.name} (batching)"] += len(waiting)
+        if preview_refs:
+            counts["preview"] += len(preview_refs)
+        order = {s.name: i for i, s in enumerate(graph)}
+        return dict(sorted(counts.items(), key=lambda kv: order.get(kv[0].split()[0], len(order))))
 
     try:
-        while queue or in_flight or waiting or batches or shard_refs:
+        while queue or in_flight or waiting or batches or shard_refs or preview_refs:
             while queue and running() < max_in_flight:
                 index, item = queue.popleft()
                 ref = start_t.remote(item, job_ref, graph_ref)
+                chain = [(graph[0].name, ref)]
                 for s in chained[1:]:
                     ref = step_t[s.name].remote(s.name, job_ref, graph_ref, ref)
+                    chain.append((s.name, ref))
                 in_flight[ref] = index
+                chains[ref] = chain
             # full batches; the last, partial one when nothing else can join it
             while len(waiting) >= batch_size or (waiting and not in_flight and (not queue or running() >= max_in_flight)):
                 group, waiting[:] = waiting[:batch_size], waiting[batch_size:]
                 batches[batch_t.remote(last.name, job_ref, graph_ref, *(rec for _, rec in group))] = [index for index, _ in group]
-            progress.update(running=running())
-            ready, _ = ray.wait(list(in_flight) + list(batches) + list(shard_refs), num_returns=1, timeout=1.0)
+            if progress.due():
+                progress.update(running=running(), stages=stages_running())
+            ready, _ = ray.wait(list(in_flight) + list(batches) + list(shard_refs) + list(preview_refs), num_returns=1, timeout=1.0)
             for ref in ready:
-                if ref in shard_refs:
-                    shard_refs.pop(ref)
+                if ref in preview_refs:
+                    preview_refs.pop(ref)
+                    info = ray.get(ref)
+                    previews["seconds"] += info["seconds"]
+                    if info["ok"]:
+                        previews["written"] += 1
+                    else:
+                        previews["failed"].append({"sequence_id": info["sequence_id"], "error": info["error"]})
+                elif ref in shard_refs:
+                    _, recs = shard_refs.pop(ref)
                     info = ray.get(ref)
                     shard_stats["reused" if info["reused"] else "written"] += 1
                     shard_stats["seconds"] += info.get("seconds", 0.0)
                     writer.finalize()  # dataset.json now lists the new shard
+                    for rec in recs:  # previews read the stage outputs, not the shard: they never hold it back
+                        if _wants_preview(job, rec):
+                            preview_refs[preview_t.remote(job_ref, rec)] = rec.sequence_id
                 elif ref in batches:
                     for index, rec in zip(batches.pop(ref), ray.get(ref)):
                         finish(index, rec)
                 else:
                     index, rec = in_flight.pop(ref), ray.get(ref)
+                    chains.pop(ref, None)
                     if batch_size > 1 and rec.ok:
                         waiting.append((index, rec))
                     else:
@@ -245,6 +303,7 @@ def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Sta
         "frames_per_second": round(tally.frames / wall, 2) if wall > 0 else None,
         "stages": {k: {**v, "seconds": round(v["seconds"], 3)} for k, v in tally.stage.items()},
         "shards": shard_stats,
+        "previews": {**previews, "seconds": round(previews["seconds"], 3)},
         "runner": {
             "parallelism": cpus,
             "stage_seconds": round(stage_seconds, 3),
@@ -254,9 +313,20 @@ def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Sta
         "failures": tally.failures,
     }
     atomic.write_text(root / "job_report.json", json.dumps(report, indent=1) + "\n")
+    _write_html_report(root, stream)
     if interrupted:
         raise KeyboardInterrupt
     return report
+
+
+def _write_html_report(root: Path, stream) -> None:
+    """``report.html`` beside ``job_report.json``; a report that cannot be written is a warning."""
+    from hahoi_batch.review.report import write_report
+
+    try:
+        write_report(root)
+    except Exception as e:  # noqa: BLE001 - the dataset and job_report.json are written already
+        stream.write(f"warning: report.html not written: {type(e).__name__}: {e}\n")
 
 
 def _group_failures(failures: list[dict]) -> list[dict]:
@@ -282,8 +352,13 @@ def summary(report: dict) -> str:
         lines.append(f"  stage {name:<10} executed {s['executed']:>5}  cached {s['cached']:>5}  {s['seconds']:9.2f} s")
     sh = report["shards"]
     lines.append(f"shards: {sh['written']} written, {sh['skipped']} already complete")
+    pv = report.get("previews")
+    if pv and (pv["written"] or pv["failed"]):
+        lines.append(f"previews: {pv['written']} written ({pv['seconds']:.1f} s), {len(pv['failed'])} failed")
+        for f in pv["failed"][:5]:
+            lines.append(f"  preview of {f['sequence_id']} failed: {f['error']}")
     for g in report["failures_by_reason"]:
         lines.append(f"  failed in {g['stage']}: {g['error']} x{g['count']}: {g['example']}")
     lines.append(f"dataset: {report['output']}")
-    lines.append(f"report:  {Path(report['output']) / 'job_report.json'}")
+    lines.append(f"report:  {Path(report['output']) / 'report.html'} ({Path(report['output']) / 'job_report.json'})")
     return "\n".join(lines)
