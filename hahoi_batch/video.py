@@ -83,7 +83,12 @@ def probe(path: str | Path, max_frames: int = 100_000, max_pixels: int = 7680 * 
     """Decode the whole video once (without converting pixels) and return its metadata.
 
     Raises InputError for files that are missing, empty, not video, have no decodable frame, are
-    truncated (fewer frames than the container declares), or exceed the limits.
+    truncated (a decoding error, or decoded frames ending before the duration the container
+    presents), or exceed the limits.
+
+    The frame count is what the decoder presents, with edit lists applied. The container's sample
+    count is not evidence of truncation: an MP4 cut without re-encoding (``ffmpeg -ss ... -c copy``)
+    keeps the samples before its first presented frame, hidden by its edit list.
     """
     import av
 
@@ -92,7 +97,7 @@ def probe(path: str | Path, max_frames: int = 100_000, max_pixels: int = 7680 * 
     try:
         stream = container.streams.video[0]
         stream.thread_type = "AUTO"
-        declared = int(stream.frames or 0)
+        presented = _presented_seconds(container, stream)
         times = []
         rotation = 0
         width = height = 0
@@ -114,11 +119,15 @@ def probe(path: str | Path, max_frames: int = 100_000, max_pixels: int = 7680 * 
             raise InputError(f"{path}: decoding failed after {len(times)} frames, file is corrupt or truncated ({e})") from None
         if not times:
             raise InputError(f"{path}: the video stream has no decodable frames")
-        if declared and len(times) < 0.9 * declared:
-            raise InputError(f"{path}: truncated: decoded {len(times)} of {declared} frames the container declares")
         rate = stream.average_rate or stream.guessed_rate
         fps = float(rate) if rate else 0.0
         t = np.asarray(times, dtype=np.float64)
+        if presented and not np.isnan(t).any() and len(t) > 1:
+            step = float(np.median(np.diff(t))) if len(t) > 2 else t[1] - t[0]
+            span = t[-1] - t[0] + step  # the last frame is shown for one interval
+            if span < 0.9 * presented - 2 * step:
+                raise InputError(f"{path}: truncated: frames end at {span:.2f} s of the {presented:.2f} s the container "
+                                 f"presents ({len(t)} frames decoded)")
         if np.isnan(t).any():  # no timestamps: assume a constant rate
             t = np.arange(len(t)) / (fps or 30.0)
         t = t - t[0]
@@ -131,6 +140,15 @@ def probe(path: str | Path, max_frames: int = 100_000, max_pixels: int = 7680 * 
         return VideoInfo(width, height, fps, len(t), rotation, tuple(t.tolist()), variable, stream.codec_context.name)
     finally:
         container.close()
+
+
+def _presented_seconds(container, stream) -> float | None:
+    """Duration [s] the container presents for the video (edit lists applied), or None when unknown."""
+    if stream.duration and stream.time_base:
+        return float(stream.duration * stream.time_base)
+    if container.duration:
+        return container.duration / 1_000_000  # AV_TIME_BASE
+    return None
 
 
 def iter_frames(path: str | Path, rotation: int | None = None) -> Iterator[tuple[int, float, np.ndarray]]:

@@ -146,3 +146,49 @@ def test_frames_at_rotated_video(tmp_path):
     rot = probe(p).rotation
     (k, img), = frames_at(p, [0.0], size=(24, 32) if rot in (90, 270) else (32, 24))
     assert k == 0 and img.shape == ((32, 24, 3) if rot in (90, 270) else (24, 32, 3))
+
+
+def _ffmpeg(*args):
+    import shutil
+    import subprocess
+
+    exe = shutil.which("ffmpeg")
+    if exe is None:
+        pytest.fail("ffmpeg is not installed (tools/test.sh installs Debian's ffmpeg)")
+    subprocess.run([exe, "-loglevel", "error", "-y", *map(str, args)], check=True, timeout=120)
+
+
+@pytest.fixture(scope="module")
+def ten_seconds(tmp_path_factory):
+    """10 s of 30 fps H.264 with a keyframe every 2 s, moov at the end and (faststart) at the front."""
+    d = tmp_path_factory.mktemp("ffmpeg")
+    src = ["-f", "lavfi", "-i", "testsrc=size=160x120:rate=30", "-t", "10", "-c:v", "libx264", "-g", "60", "-pix_fmt", "yuv420p"]
+    _ffmpeg(*src, d / "end.mp4")
+    _ffmpeg(*src, "-movflags", "+faststart", d / "front.mp4")
+    return d
+
+
+def test_a_stream_copy_cut_with_an_edit_list_is_not_truncated(ten_seconds, tmp_path):
+    """``-ss`` off a keyframe with ``-c copy`` keeps the samples from the keyframe before, hidden by
+    an edit list: the container counts 161 samples, the decoder presents the 4 s asked for."""
+    import av
+
+    cut = tmp_path / "cut.mp4"
+    _ffmpeg("-ss", 3.3, "-i", ten_seconds / "end.mp4", "-c", "copy", "-t", 4, cut)
+    with av.open(str(cut)) as c:
+        assert c.streams.video[0].frames > 150  # the hidden samples are in the container's count
+    info = probe(cut)
+    assert info.fps == pytest.approx(30) and abs(info.frame_count - 122) <= 2
+    assert info.times[0] == 0.0 and info.times[-1] == pytest.approx((info.frame_count - 1) / 30, abs=1e-3)
+
+
+def test_truncation_is_found_from_the_presented_duration(ten_seconds, tmp_path):
+    front = (ten_seconds / "front.mp4").read_bytes()
+    (tmp_path / "front_cut.mp4").write_bytes(front[: int(len(front) * 0.7)])  # moov first: the header says 10 s
+    with pytest.raises(InputError, match=r"front_cut.mp4: truncated: frames end at [0-9.]+ s of the 10.00 s"):
+        probe(tmp_path / "front_cut.mp4")
+    end = (ten_seconds / "end.mp4").read_bytes()
+    (tmp_path / "end_cut.mp4").write_bytes(end[: int(len(end) * 0.7)])  # moov at the end: lost with the tail
+    with pytest.raises(InputError, match="end_cut.mp4: not a readable video file"):
+        probe(tmp_path / "end_cut.mp4")
+    assert probe(ten_seconds / "front.mp4").frame_count == 300 == probe(ten_seconds / "end.mp4").frame_count

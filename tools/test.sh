@@ -4,12 +4,13 @@
 # 2-core VM two workers were no faster: 452 passed in 1750 s, with torch fits 5x slower under contention.
 source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
 cd "$ROOT"
-# headless Chromium (Debian's package) loads the HTML report in tests/review/test_report.py
-if ! command -v chromium >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then
+# headless Chromium (Debian's package) loads the HTML report in tests/review/test_report.py; ffmpeg
+# makes the container cases of tests/test_video.py (stream-copy cuts with edit lists)
+if ! { command -v chromium && command -v ffmpeg; } >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then
   sudo_=""; [[ "$(id -u)" != 0 ]] && command -v sudo >/dev/null 2>&1 && sudo_="sudo -n"
-  echo "installing chromium (apt-get) for the report test" >&2
-  { $sudo_ apt-get update -qq && DEBIAN_FRONTEND=noninteractive $sudo_ apt-get install -y -qq --no-install-recommends chromium; } >&2 \
-    || echo "warning: chromium could not be installed; the browser test of the report will fail" >&2
+  echo "installing chromium and ffmpeg (apt-get) for the report and container tests" >&2
+  { $sudo_ apt-get update -qq && DEBIAN_FRONTEND=noninteractive $sudo_ apt-get install -y -qq --no-install-recommends chromium ffmpeg; } >&2 \
+    || echo "warning: chromium / ffmpeg could not be installed; the tests that need them will fail" >&2
 fi
 args=(-q -ra --timeout=1200)
 [[ "${HAHOI_FAST:-0}" == 1 ]] && args+=(-m "not slow")
