@@ -912,6 +912,40 @@ def bench_contact(args) -> dict:
     return result
 
 
+def bench_preview(args) -> dict:
+    """Previews of rendered synthetic videos (``review.preview.write_preview``): seconds per preview
+    frame (three panels, MP4 + sheet + thumbnail), median over the sequences, after one untimed
+    warm-up preview (Warp kernel load)."""
+    import tempfile
+
+    import numpy as np
+
+    from hahoi_batch.bodies import load_body
+    from hahoi_batch.review.config import PreviewConfig
+    from hahoi_batch.review.preview import write_preview
+    from hahoi_batch.synth import video
+
+    w, h = (int(x) for x in args.size.split("x"))
+    body = load_body("anny")
+    cfg = PreviewConfig(max_frames=args.frames, height=args.height, device=args.device)
+    motions = ["lift/box", "carry/cylinder", "push/box", "sit/chair"]
+    specs = [{"seed": i, "motion": m.split("/")[0], "object": m.split("/")[1], "frames": args.frames}
+             for i, m in enumerate(motions[: args.sequences])]
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        rendered = video.render_corpus(Path(tmp) / "corpus", specs, size=(w, h), device=args.device)
+        write_preview(rendered[0].sequence, body, Path(tmp) / "warm", cfg, rendered[0].video)
+        for r in rendered:
+            t0 = time.perf_counter()
+            files = write_preview(r.sequence, body, Path(tmp) / "out", cfg, r.video)
+            dt = time.perf_counter() - t0
+            rows.append({"sequence": r.sequence.sequence_id, "frames": files.frames, "seconds": round(dt, 2),
+                         "s_per_frame": round(dt / files.frames, 4)})
+            print("partial " + json.dumps(rows[-1]), flush=True)
+    return {"bench": "preview", "video": args.size, "panel_height": args.height, "device": args.device, "sequences": rows,
+            "median_s_per_frame": float(np.median([r["s_per_frame"] for r in rows]))}
+
+
 def bench_physics_cpu(args) -> dict:
     """The CPU physics method (controller ``mpc``: inverse-dynamics feed-forward + predictive
     sampling on MuJoCo's C engine) on the synthetic set: one sequence per motion/object pair and
@@ -1034,6 +1068,12 @@ def main() -> None:
     co.add_argument("--threads", type=int, default=None, help="torch threads (ContactConfig.threads; default torch's)")
     co.add_argument("--config", help="ContactConfig overrides as JSON, e.g. '{\"device\": \"cuda:0\"}'")
     co.add_argument("--stages", action="store_true", help="also each optimisation stage's seconds")
+    pv = sub.add_parser("preview", help="seconds per preview frame (overlay, 3D, physics panels; MP4 + sheet) on rendered synthetic videos")
+    pv.add_argument("--sequences", type=int, default=4)
+    pv.add_argument("--frames", type=int, default=120)
+    pv.add_argument("--size", default="640x480", help="rendered video WIDTHxHEIGHT")
+    pv.add_argument("--height", type=int, default=240, help="preview panel height [px]")
+    pv.add_argument("--device", default="cpu", help="Warp device")
     hu = sub.add_parser("human")
     hu.add_argument("--frames", type=int, default=90, help="frames of each synthetic sequence")
     hu.add_argument("--motions", nargs="+", default=["lift/box", "carry/box", "push/box", "sit/chair"], help="synthetic motion/object pairs")
@@ -1080,7 +1120,7 @@ def main() -> None:
     args = p.parse_args()
     if args.bench == "physics" and args.prepare_only and not args.problems:
         p.error("--prepare-only needs --problems FILE")
-    benches = {"bench_contract": bench_contract, "bench_runner": bench_runner, "bench_physics": bench_physics, "bench_physics-cpu": bench_physics_cpu, "bench_contact": bench_contact, "bench_human": bench_human, "bench_object": bench_object,
+    benches = {"bench_contract": bench_contract, "bench_runner": bench_runner, "bench_physics": bench_physics, "bench_physics-cpu": bench_physics_cpu, "bench_contact": bench_contact, "bench_preview": bench_preview, "bench_human": bench_human, "bench_object": bench_object,
                "bench_human-fit": bench_human_fit, "bench_object-track": bench_object_track}
     result = benches[f"bench_{args.bench}"](args)
     result["machine"] = machine()

@@ -172,3 +172,14 @@ def test_convert_writes_previews_and_a_report_chromium_renders(tmp_path):
     from hahoi_batch.cli import main
 
     assert main(["report", str(out)]) == 0 and page.is_file()
+
+
+def test_readme_shows_a_preview_frame_and_a_report_screenshot():
+    import cv2
+
+    root = Path(__file__).resolve().parents[2]
+    readme = (root / "README.md").read_text()
+    for name in ("docs/img/preview.png", "docs/img/report.png"):
+        assert f"]({name})" in readme, name
+        path = root / name
+        assert path.stat().st_size < 300_000 and cv2.imread(str(path)) is not None, name
