@@ -192,3 +192,43 @@ def test_truncation_is_found_from_the_presented_duration(ten_seconds, tmp_path):
     with pytest.raises(InputError, match="end_cut.mp4: not a readable video file"):
         probe(tmp_path / "end_cut.mp4")
     assert probe(ten_seconds / "front.mp4").frame_count == 300 == probe(ten_seconds / "end.mp4").frame_count
+
+
+SRC_2S = ["-f", "lavfi", "-i", "testsrc=size=160x120:rate=30", "-t", "2", "-pix_fmt", "yuv420p"]
+CONTAINER_CASES = {
+    # name: (output file, encoder arguments, expected (width, height))
+    "mp4-moov-at-end": ("a.mp4", ["-c:v", "libx264"], (160, 120)),
+    "mp4-faststart": ("a.mp4", ["-c:v", "libx264", "-movflags", "+faststart"], (160, 120)),
+    "mp4-bframes": ("a.mp4", ["-c:v", "libx264", "-bf", "3", "-b_strategy", "0"], (160, 120)),
+    "mp4-fragmented": ("a.mp4", ["-c:v", "libx264", "-movflags", "frag_keyframe+empty_moov"], (160, 120)),
+    "mp4-rotated-90": ("a.mp4", ["-c:v", "libx264"], (120, 160)),  # rotation tag added by a stream copy below
+    "mkv-h264": ("a.mkv", ["-c:v", "libx264"], (160, 120)),
+    "webm-vp9": ("a.webm", ["-c:v", "libvpx-vp9", "-deadline", "realtime", "-cpu-used", "8"], (160, 120)),
+    "mov-h264": ("a.mov", ["-c:v", "libx264"], (160, 120)),
+    "avi-mpeg4": ("a.avi", ["-c:v", "mpeg4"], (160, 120)),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CONTAINER_CASES))
+def test_containers_and_codecs_give_every_frame_with_its_time(case, tmp_path):
+    name, enc, size = CONTAINER_CASES[case]
+    path = tmp_path / name
+    _ffmpeg(*SRC_2S, *enc, path)
+    if case == "mp4-rotated-90":  # ffmpeg 5 writes the display matrix from the tag only when copying
+        _ffmpeg("-i", path, "-c", "copy", "-metadata:s:v:0", "rotate=90", path := tmp_path / "rotated.mp4")
+    info = probe(path)
+    t = np.asarray(info.times)
+    assert (info.width, info.height) == size and info.frame_count == 60, (case, info.frame_count)
+    assert t[0] == 0.0 and np.all(np.diff(t) > 0) and t[-1] == pytest.approx(59 / 30, abs=2e-3)
+    assert info.fps == pytest.approx(30, rel=1e-3) and not info.variable_rate
+
+
+def test_variable_frame_rate_keeps_its_timestamps(tmp_path):
+    """30 frames at 30 fps, then 30 at 15 fps: the times are the presented ones, not i / fps."""
+    path = tmp_path / "vfr.mp4"
+    _ffmpeg("-f", "lavfi", "-i", "testsrc=size=160x120:rate=30", "-frames:v", "60", "-pix_fmt", "yuv420p",
+            "-vf", "setpts='if(lt(N,30),N,30+(N-30)*2)/30/TB'", "-fps_mode", "vfr", "-c:v", "libx264", path)
+    info = probe(path)
+    t = np.asarray(info.times)
+    assert info.frame_count == 60 and info.variable_rate
+    assert t[29] == pytest.approx(29 / 30, abs=2e-3) and t[-1] == pytest.approx((30 + 29 * 2) / 30, abs=2e-3)

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -280,8 +281,13 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
     timings["masks_s"] = time.perf_counter() - t0
     visible = _visible(masks, config)
     if visible.mean() < config.min_visible_fraction:
-        raise NoObjectError(f"{video_path}: the object was found in {int(visible.sum())} of {T} frames "
-                            f"(need {config.min_visible_fraction:.0%}); give a prompt or precomputed masks in the sidecar")
+        sidecar = Path(str(video_path)).with_suffix(".json").name
+        raise NoObjectError(
+            f"{video_path}: the object was found in {int(visible.sum())} of {T} frames (need {config.min_visible_fraction:.0%}). "
+            f"Give its box on one frame where it is visible in the sidecar {sidecar}: "
+            f'{{"prompt": {{"frame": {T // 2}, "box": [x0, y0, x1, y1]}}}} (pixels of the upright frame; or "point": [x, y]), '
+            f"or per-frame masks as precomputed.masks; try a box first with "
+            f"`hahoi-batch object {Path(str(video_path)).name} --prompt-box X0 Y0 X1 Y1 --prompt-frame {T // 2}`")
 
     # 4: depth
     depth = None

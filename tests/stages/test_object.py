@@ -134,7 +134,7 @@ def test_no_object_fails_clearly(clip, anny, tmp_path):
     cv2.imwrite(str(empty / "000000.png"), np.zeros((H, W), np.uint8))
     sc = read_sidecar(r.sidecar)
     sc["precomputed"] = {"masks": str(empty)}
-    with pytest.raises(NoObjectError, match="object was found in 0 of"):
+    with pytest.raises(NoObjectError, match=r"object was found in 0 of .*\{\"prompt\": \{\"frame\": [0-9]+, \"box\": \[x0, y0, x1, y1\]\}\}.*--prompt-box X0 Y0 X1 Y1"):
         reconstruct_object(r.video, human, anny, sc, ObjectConfig())
 
 
