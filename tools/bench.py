@@ -912,6 +912,42 @@ def bench_contact(args) -> dict:
     return result
 
 
+def bench_plan(args) -> dict:
+    """Planning a corpus of ``--entries`` inputs listed in a ``.txt`` manifest (``runner.driver.plan``:
+    enumeration with sidecar lookup, sequence ids, shard assignment, manifest checks): seconds and
+    peak RSS of a fresh process doing only that. With ``--files`` the entries exist (empty files,
+    every 10th with a sidecar naming its sequence id), so the sidecar lookups hit the file system."""
+    tmp = Path(tempfile.mkdtemp(prefix="hahoi-bench-plan-"))
+    corpus = tmp / "corpus"
+    lines = []
+    t0 = time.perf_counter()
+    for i in range(args.entries):
+        rel = f"v{i // 1000:03d}/clip-{i:06d}.mp4"
+        lines.append(rel)
+        if args.files:
+            f = corpus / rel
+            f.parent.mkdir(parents=True, exist_ok=True)
+            f.touch()
+            if i % 10 == 0:
+                f.with_suffix(".json").write_text(json.dumps({"sequence_id": f"named-{i:06d}"}))
+    corpus.mkdir(parents=True, exist_ok=True)
+    (corpus / "corpus.txt").write_text("\n".join(lines) + "\n")
+    make_s = time.perf_counter() - t0
+    code = ("import json,re,sys,time;from hahoi_batch.config import Job;from hahoi_batch.runner.driver import plan;"
+            "job=Job.model_validate(json.loads(sys.argv[1]));st=lambda k: re.search(k+r':\\s+(\\d+)', open('/proc/self/status').read()).group(1);"
+            "r0=st('VmRSS');t=time.perf_counter();p=plan(job);d=time.perf_counter()-t;"
+            "print(len(p.items), len(p.shards), len(p.todo), d, st('VmHWM'), r0)")
+    job = {"name": "plan", "corpus": {"inputs": [str(corpus / "corpus.txt")]}, "output": str(tmp / "out"), "shard_size": args.shard_size}
+    out = subprocess.run([sys.executable, "-c", code, json.dumps(job)], capture_output=True, text=True, check=True).stdout.split()
+    items, shards, todo, plan_s, rss_kb, base_kb = int(out[0]), int(out[1]), int(out[2]), float(out[3]), int(out[4]), int(out[5])
+    import shutil
+
+    shutil.rmtree(tmp, ignore_errors=True)
+    return {"bench": "plan", "entries": args.entries, "files": args.files, "shard_size": args.shard_size,
+            "items": items, "shards": shards, "todo_shards": todo, "plan_s": round(plan_s, 2),
+            "peak_rss_mb": round(rss_kb / 1024, 1), "rss_after_imports_mb": round(base_kb / 1024, 1), "make_corpus_s": round(make_s, 1)}
+
+
 def bench_preview(args) -> dict:
     """Previews of rendered synthetic videos (``review.preview.write_preview``): seconds per preview
     frame (three panels, MP4 + sheet + thumbnail), median over the sequences, after one untimed
@@ -1068,6 +1104,10 @@ def main() -> None:
     co.add_argument("--threads", type=int, default=None, help="torch threads (ContactConfig.threads; default torch's)")
     co.add_argument("--config", help="ContactConfig overrides as JSON, e.g. '{\"device\": \"cuda:0\"}'")
     co.add_argument("--stages", action="store_true", help="also each optimisation stage's seconds")
+    pl = sub.add_parser("plan", help="plan a corpus of N manifest entries (enumeration, ids, sidecars, shards): seconds and peak RSS")
+    pl.add_argument("--entries", type=int, default=100_000)
+    pl.add_argument("--shard-size", type=int, default=64)
+    pl.add_argument("--files", action="store_true", help="create the entries (empty files, every 10th with a sidecar)")
     pv = sub.add_parser("preview", help="seconds per preview frame (overlay, 3D, physics panels; MP4 + sheet) on rendered synthetic videos")
     pv.add_argument("--sequences", type=int, default=4)
     pv.add_argument("--frames", type=int, default=120)
@@ -1120,7 +1160,7 @@ def main() -> None:
     args = p.parse_args()
     if args.bench == "physics" and args.prepare_only and not args.problems:
         p.error("--prepare-only needs --problems FILE")
-    benches = {"bench_contract": bench_contract, "bench_runner": bench_runner, "bench_physics": bench_physics, "bench_physics-cpu": bench_physics_cpu, "bench_contact": bench_contact, "bench_preview": bench_preview, "bench_human": bench_human, "bench_object": bench_object,
+    benches = {"bench_contract": bench_contract, "bench_runner": bench_runner, "bench_physics": bench_physics, "bench_physics-cpu": bench_physics_cpu, "bench_contact": bench_contact, "bench_preview": bench_preview, "bench_plan": bench_plan, "bench_human": bench_human, "bench_object": bench_object,
                "bench_human-fit": bench_human_fit, "bench_object-track": bench_object_track}
     result = benches[f"bench_{args.bench}"](args)
     result["machine"] = machine()

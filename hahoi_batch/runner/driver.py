@@ -12,6 +12,7 @@ reused. Ray re-runs a task whose worker or node died (``max_retries``); steps ar
 from __future__ import annotations
 
 import collections
+import dataclasses
 import datetime as _dt
 import json
 import os
@@ -136,6 +137,32 @@ class _Tally:
             s["attempts"] += run.attempts
 
 
+@dataclasses.dataclass
+class Plan:
+    """What a job will do: items (sorted by sequence id), shards (index -> its items, by corpus
+    position), complete (indices of shards with a valid manifest already: skipped), todo (the rest)."""
+
+    items: list[CorpusItem]
+    shards: dict[int, list[CorpusItem]]
+    complete: list[int]
+    todo: list[int]
+
+
+def plan(job: Job) -> Plan:
+    """Enumerate the corpus and assign shards; a shard whose manifest is valid is complete. Costs
+    the corpus listing plus one manifest read per shard (``tools/bench.py plan`` measures it)."""
+    items = enumerate_corpus(job.corpus)
+    shards: dict[int, list[CorpusItem]] = collections.defaultdict(list)
+    for i, item in enumerate(items):
+        shards[i // job.shard_size].append(item)
+    root = Path(job.output)
+    complete, todo = [], []
+    for index in sorted(shards):
+        done = layout.read_manifest(layout.shard_dir(root, layout.shard_name(index))) is not None
+        (complete if done else todo).append(index)
+    return Plan(items, dict(shards), complete, todo)
+
+
 def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Stage, ...] = GRAPH) -> dict:
     """Run the job through ``graph`` (the stage declarations; default ``stages.graph.GRAPH``);
     returns the job report (also written to ``<output>/job_report.json``)."""
@@ -143,28 +170,20 @@ def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Sta
     check_graph(graph)
     started = _now()
     t_start = time.perf_counter()
-    items = enumerate_corpus(job.corpus)
     root = Path(job.output)
+    p = plan(job)
+    items, shards = p.items, p.shards
     body = pipeline.body_model(job.body_model)
     writer = DatasetWriter.open(root, body, job.shard_size)
     store = Store(job.work_path)
-
-    shards: dict[int, list[CorpusItem]] = collections.defaultdict(list)
-    for i, item in enumerate(items):
-        shards[i // job.shard_size].append(item)
     tally = _Tally()
-    todo: list[tuple[int, CorpusItem]] = []
-    skipped_shards = 0
-    for index, members in sorted(shards.items()):
-        manifest = layout.read_manifest(layout.shard_dir(root, layout.shard_name(index)))
-        if manifest is not None:
-            skipped_shards += 1
-            for item in members:
-                doc = store.get_result(item.sequence_id)
-                rec = pipeline.new_record(item) if doc is None else SequenceRecord.from_json(doc)
-                tally.add(rec, previous_run=True)
-            continue
-        todo.extend((index, item) for item in members)
+    todo = [(index, item) for index in p.todo for item in shards[index]]
+    skipped_shards = len(p.complete)
+    for index in p.complete:  # earlier outcomes, for the report
+        for item in shards[index]:
+            doc = store.get_result(item.sequence_id)
+            rec = pipeline.new_record(item) if doc is None else SequenceRecord.from_json(doc)
+            tally.add(rec, previous_run=True)
 
     progress = Progress(len(items), stream, job.progress_interval_s, skipped=len(items) - len(todo))
     stream.write(f"hahoi-batch {__version__}: job {job.name}: {len(items)} sequences in {len(shards)} shards "
