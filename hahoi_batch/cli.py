@@ -122,6 +122,50 @@ def _cmd_inspect(args) -> int:
     return 0
 
 
+def _cmd_submit(args) -> int:
+    from hahoi_batch.config import JobFileError
+    from hahoi_batch.runner import submit as S
+
+    overrides = {"output": args.output} if args.output else {}
+    try:
+        sid = S.submit(args.job, args.address, overrides)
+    except JobFileError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except (ConnectionError, RuntimeError) as e:
+        print(f"hahoi-batch submit: error: {e}", file=sys.stderr)
+        return 1
+    print(sid)
+    if not args.wait:
+        print(f"follow it with: hahoi-batch logs {sid} --address {args.address}", file=sys.stderr)
+        return 0
+    st = S.wait(sid, args.address)
+    print(S.logs(sid, args.address), end="")
+    print(f"{sid}: {st['status']}", file=sys.stderr)
+    return 0 if st["status"] == "SUCCEEDED" else 1
+
+
+def _cmd_job(args) -> int:
+    from hahoi_batch.runner import submit as S
+
+    try:
+        if args.command == "status":
+            st = S.status(args.id, args.address)
+            print(json.dumps(st) if args.json else f"{st['id']}: {st['status']}" + (f" ({st['message']})" if st["message"] else ""))
+        elif args.command == "logs":
+            text = S.logs(args.id, args.address)
+            print(text, end="" if text.endswith("\n") else "\n")
+        else:
+            print(f"{args.id}: {'stop requested' if S.stop(args.id, args.address) else 'already ended'}")
+    except ConnectionError as e:
+        print(f"hahoi-batch {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except RuntimeError as e:  # Ray's client: unknown id, server errors
+        print(f"hahoi-batch {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def _cmd_preview(args) -> int:
     from hahoi_batch.dataset import open_dataset
     from hahoi_batch.review.config import PreviewConfig
@@ -417,6 +461,21 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--print-config", action="store_true", help="print the resolved job with every default and exit (without JOB: list all settings)")
     c.add_argument("--no-validate", action="store_true", help="skip validating the dataset at the end")
     c.set_defaults(func=_cmd_convert)
+
+    sb = sub.add_parser("submit", help="submit a job to a running Ray cluster (job submission API); prints its id")
+    sb.add_argument("job", help="job file (validated here; sent resolved, with absolute paths)")
+    sb.add_argument("--address", help="the cluster's job server, http://HEAD:8265 (default: $RAY_ADDRESS)")
+    sb.add_argument("--output", help="dataset root (overrides the job's output; must be valid on the cluster)")
+    sb.add_argument("--wait", action="store_true", help="wait for the job to end and print its log (exit 0 when it succeeded)")
+    sb.set_defaults(func=_cmd_submit)
+    for name, text in (("status", "status of a submitted job"), ("logs", "output of a submitted job so far"),
+                       ("stop", "stop a submitted job")):
+        jp = sub.add_parser(name, help=text)
+        jp.add_argument("id", help="the id 'submit' printed")
+        jp.add_argument("--address", help="the cluster's job server, http://HEAD:8265 (default: $RAY_ADDRESS)")
+        if name == "status":
+            jp.add_argument("--json", action="store_true")
+        jp.set_defaults(func=_cmd_job)
 
     v = sub.add_parser("validate", help="check a dataset root or one shard against schemas/hahoi-v1")
     v.add_argument("path")
