@@ -15,7 +15,11 @@ stages:
   # one model (the paper's PPO defaults per sequence), so a GPU is not held by one sequence's worlds
   physics: {resources: {num_cpus: 4, num_gpus: 1, memory_mb: 16384}, controller: ppo, batch_size: 8, sim: {device: "cuda:0"}}
   export: {resources: {num_cpus: 2, memory_mb: 4096}}
-  # GPU stages join here as they land, e.g. human: {resources: {num_cpus: 2, num_gpus: 0.25}}
+  # fractional GPUs share a card; each task sees only the GPU Ray gave it (CUDA_VISIBLE_DEVICES), so
+  # "cuda" is that card. A GPU task on a node without a visible CUDA device fails (SetupError).
+  human: {resources: {num_cpus: 2, num_gpus: 0.25, memory_mb: 8192}, fit: {device: cuda}}
+  object: {resources: {num_cpus: 2, num_gpus: 0.5, memory_mb: 8192}, device: "cuda:0"}
+  contact: {resources: {num_cpus: 2, num_gpus: 0.25, memory_mb: 8192}, device: cuda}
 retries: {max_attempts: 3, backoff_s: 2.0}
 ray:
   address: auto

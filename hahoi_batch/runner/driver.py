@@ -203,7 +203,13 @@ def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Sta
     shard_t = ray.remote(write_shard).options(**_options(job.stages.export.resources))
     preview_t = ray.remote(write_preview).options(num_cpus=1, max_retries=SYSTEM_RETRIES, retry_exceptions=False)
     job_ref = ray.put(job)
-    cpus = int(ray.cluster_resources().get("CPU", 1))
+    cluster = ray.cluster_resources()
+    cpus = int(cluster.get("CPU", 1))
+    for s in graph:  # Ray would hold such tasks until GPU nodes join: say so now
+        want = s.resources_of(job).num_gpus if s.enabled(job) else 0
+        if want and cluster.get("GPU", 0) < want:
+            stream.write(f"warning: stage {s.name} asks for {want:g} GPU per task, the cluster has {cluster.get('GPU', 0):g}: "
+                         f"its tasks wait until GPU nodes join (or set stages.{s.name}.resources.num_gpus: 0)\n")
     max_in_flight = job.ray.max_in_flight or max(2, 2 * cpus)
 
     remaining = collections.Counter(index for index, _ in todo)

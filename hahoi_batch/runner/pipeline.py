@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import os
 import shutil
 import time
 import traceback
@@ -203,6 +204,31 @@ def run_stage(stage: Stage, job: Job, *records: SequenceRecord, graph: Seq[Stage
     return list(records)
 
 
+def _placement(stage: Stage, job: Job) -> tuple[str | None, list[str] | None]:
+    """(Ray node id, GPU ids Ray gave this task) inside a Ray task, else (None, None). A stage that
+    asked for GPUs must see a CUDA device: Ray hides all others (``CUDA_VISIBLE_DEVICES``), so
+    ``cuda:0`` is the card it gave, and no visible device means a node without one (SetupError)."""
+    import sys
+
+    ray = sys.modules.get("ray")
+    if ray is None or not ray.is_initialized():
+        return None, None
+    ctx = ray.get_runtime_context()
+    if ctx.worker.mode != ray.WORKER_MODE:
+        return None, None
+    gpus = [str(g) for g in ray.get_gpu_ids()]
+    wanted = stage.resources_of(job).num_gpus
+    if wanted and not job.testing.fake_gpus:
+        import torch
+
+        if not torch.cuda.is_available():
+            raise SetupError(f"stage {stage.name} asked for {wanted:g} GPU and Ray gave it {gpus or 'none'}, but this node "
+                             f"({ctx.get_node_id()[:12]}) has no visible CUDA device (CUDA_VISIBLE_DEVICES="
+                             f"{os.environ.get('CUDA_VISIBLE_DEVICES', '')!r}); give it GPU nodes or set "
+                             f"stages.{stage.name}.resources.num_gpus: 0")
+    return ctx.get_node_id(), gpus
+
+
 def _compute(stage: Stage, job: Job, store: Store, group: list[tuple[SequenceRecord, str]], types: dict[str, type]) -> None:
     cfg = stage.config_of(job)
     body = functools.partial(body_model, job.body_model)
@@ -212,6 +238,14 @@ def _compute(stage: Stage, job: Job, store: Store, group: list[tuple[SequenceRec
         for run in runs:
             run.batch = len(group)
     ids = [r.sequence_id for r, _ in group]
+    try:
+        node, gpus = _placement(stage, job)
+    except SetupError as e:
+        for r, _ in group:
+            _fail(r, stage.name, e, 1)
+        return
+    for run in runs:
+        run.node, run.gpus = node, gpus
     for attempt in range(1, job.retries.max_attempts + 1):
         t0 = time.perf_counter()
         error, tb = None, None

@@ -17,12 +17,16 @@ OK, FAILED = "ok", "failed"
 @dataclass
 class StageRun:
     """One stage's run for one sequence: taken from the store (``cached``) or computed in
-    ``attempts`` tries taking ``seconds``; ``batch``: sequences in its task (batched stages)."""
+    ``attempts`` tries taking ``seconds``; ``batch``: sequences in its task (batched stages);
+    ``node``: the Ray node that computed it and ``gpus``: the GPU ids Ray gave that task (None
+    outside Ray)."""
 
     cached: bool = False
     seconds: float = 0.0
     attempts: int = 0
     batch: int | None = None
+    node: str | None = None
+    gpus: list[str] | None = None
 
 
 @dataclass
