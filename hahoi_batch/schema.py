@@ -53,8 +53,11 @@ def parse_version(text: str) -> tuple[int, int, int]:
 
 
 def check_version(text: str, where: str) -> tuple[int, int, int]:
-    """Raise SchemaVersionError unless ``text`` has the supported major version."""
-    version = parse_version(text)
+    """Raise SchemaVersionError (naming ``where``) unless ``text`` has the supported major version."""
+    try:
+        version = parse_version(text)
+    except SchemaVersionError as e:
+        raise SchemaVersionError(f"{where}: {e}") from None
     if version[0] != SCHEMA_MAJOR:
         raise SchemaVersionError(
             f"{where}: schema version {text} is not supported by this hahoi-batch "

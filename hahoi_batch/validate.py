@@ -149,7 +149,8 @@ def _validate_dataset(root: Path, report: Report) -> None:
         for err in schema.json_errors("dataset", meta):
             report.add(DATASET_JSON, "", err)
         body = meta.get("body_model") if isinstance(meta.get("body_model"), dict) else None
-        listed = {s.get("name"): s for s in meta.get("shards", []) if isinstance(s, dict)}
+        shards = meta.get("shards")
+        listed = {s.get("name"): s for s in (shards if isinstance(shards, list) else []) if isinstance(s, dict)}
     shards_dir = root / SHARDS_DIR
     on_disk = sorted(d.name for d in shards_dir.iterdir() if d.is_dir()) if shards_dir.is_dir() else []
     for name in on_disk:
@@ -337,11 +338,19 @@ def _validate_sequences(d: Path, label: str, manifest: Manifest, version, body: 
         if body is not None:
             if r["body_model"] != body.get("name"):
                 report.add(fname, f"{where}: body_model", f"expected {body.get('name')!r} (dataset.json), found {r['body_model']!r}")
-            if r["joint_count"] != len(body.get("joint_names", [])):
-                report.add(fname, f"{where}: joint_count", f"expected {len(body.get('joint_names', []))} (body model joints), found {r['joint_count']}")
-            if len(r["body_shape"]) != len(body.get("shape_labels", [])):
-                report.add(fname, f"{where}: body_shape", f"expected {len(body.get('shape_labels', []))} shape parameters, found {len(r['body_shape'])}")
+            joints, shapes = _count(body, "joint_names"), _count(body, "shape_labels")
+            if joints is not None and r["joint_count"] != joints:
+                report.add(fname, f"{where}: joint_count", f"expected {joints} (body model joints), found {r['joint_count']}")
+            if shapes is not None and len(r["body_shape"]) != shapes:
+                report.add(fname, f"{where}: body_shape", f"expected {shapes} shape parameters, found {len(r['body_shape'])}")
     return seqs
+
+
+def _count(body: dict | None, key: str) -> int | None:
+    """len(body[key]) where dataset.json's body model gives that list; None where it does not (a
+    broken dataset.json is reported on its own; the shard is checked against the rest)."""
+    value = body.get(key) if isinstance(body, dict) else None
+    return len(value) if isinstance(value, list) else None
 
 
 def _validate_frames(d: Path, label: str, manifest: Manifest, version, body: dict | None, seqs: dict, report: Report):
@@ -353,8 +362,8 @@ def _validate_frames(d: Path, label: str, manifest: Manifest, version, body: dic
     n_total = pf.metadata.num_rows
     if n_total != manifest.rows.frames:
         report.add(fname, "", f"expected {manifest.rows.frames} rows (manifest), found {n_total}")
-    joints = len(body["joint_names"]) if body else None
-    parts = len(body["contact_parts"]) if body else None
+    joints = _count(body, "joint_names")
+    parts = _count(body, "contact_parts")
     fps_of = {sid: r["fps"] for sid, r in seqs.items()}
     expected_counts = {(sid, k): r["frame_count"] for sid, r in seqs.items() for k in r["kinds"]}
     counts: Counter = Counter()
@@ -472,7 +481,7 @@ def _validate_sequence_files(d: Path, label: str, seqs: dict, listed: set, body:
                 r[col] = None
         if r["scene"]:
             name = f"{label}/{r['scene']}"
-            joint_count = len(body["joint_names"]) if body else r["joint_count"]
+            joint_count = _count(body, "joint_names") or r["joint_count"]
             _add_lines(report, name, usd.check_scene(d / r["scene"], expected_fps=r["fps"], expected_frames=r["frame_count"],
                                                      joint_count=joint_count, display_name=name))
             report.checked["scenes"] += 1
