@@ -77,6 +77,8 @@ def _cmd_convert(args) -> int:
             from hahoi_batch.evaluate import compare_physics, format_physics
 
             print(format_physics(compare_physics(job.output, job.evaluate_against)))
+    if report["shards"].get("failed"):
+        return 1  # the summary said which shards and why; the rest of the dataset is valid
     return 0 if report["counts"]["ok"] > 0 or report["counts"]["total"] == 0 else 1
 
 

@@ -68,6 +68,7 @@ class Testing(Strict):
     """Fault injection for tests of the runner; leave empty in real jobs."""
 
     inject_failures: list[InjectedFailure] = Field(default_factory=list)
+    fail_shard_writes: list[int] = Field(default_factory=list, description="Shard indices whose write fails with ENOSPC after its first sequence (full-disk tests).")
     fake_gpus: bool = Field(False, description="Let a task that asked for GPUs run without a visible CUDA device (placement tests on nodes started with `ray start --num-gpus` and no GPU).")
 
 

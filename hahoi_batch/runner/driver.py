@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import errno
 import datetime as _dt
 import json
 import os
@@ -51,8 +52,10 @@ def write_shard(job: Job, index: int, records: list[SequenceRecord]) -> dict:
     t0 = time.perf_counter()
     writer = ShardWriter(root, index, body)
     try:
-        for r in sorted(records, key=lambda r: r.sequence_id):
+        for k, r in enumerate(sorted(records, key=lambda r: r.sequence_id)):
             writer.add(pipeline.load_final(r, job))
+            if k == 0 and index in job.testing.fail_shard_writes:  # a disk that fills up mid-shard
+                raise OSError(errno.ENOSPC, f"No space left on device (injected by testing.fail_shard_writes, shard {index})")
         info = writer.finalize()
     except BaseException:
         writer.abort()
@@ -221,7 +224,7 @@ def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Sta
     shard_refs: dict = {}
     preview_refs: dict = {}  # preview ref -> sequence id
     previews = {"written": 0, "failed": [], "seconds": 0.0}
-    shard_stats = {"written": 0, "reused": 0, "skipped": skipped_shards, "seconds": 0.0}
+    shard_stats = {"written": 0, "reused": 0, "skipped": skipped_shards, "seconds": 0.0, "failed": []}
     queue = collections.deque(todo)
     interrupted = False
 
@@ -284,8 +287,17 @@ def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Sta
                     else:
                         previews["failed"].append({"sequence_id": info["sequence_id"], "error": info["error"]})
                 elif ref in shard_refs:
-                    _, recs = shard_refs.pop(ref)
-                    info = ray.get(ref)
+                    index, recs = shard_refs.pop(ref)
+                    try:
+                        info = ray.get(ref)
+                    except Exception as e:  # noqa: BLE001 - e.g. a full disk: the shard stays invisible, the job goes on
+                        cause = getattr(e, "cause", None) or e
+                        first = (str(cause).splitlines() or [""])[0][:300]
+                        shard_stats["failed"].append({"shard": layout.shard_name(index), "sequences": len(recs),
+                                                      "error": f"{type(cause).__name__}: {first}"})
+                        stream.write(f"error: {layout.shard_name(index)} not written ({type(cause).__name__}: {first}); "
+                                     "its sequences' stages are kept: run the same command again to write it\n")
+                        continue
                     shard_stats["reused" if info["reused"] else "written"] += 1
                     shard_stats["seconds"] += info.get("seconds", 0.0)
                     writer.finalize()  # dataset.json now lists the new shard
@@ -376,7 +388,10 @@ def summary(report: dict) -> str:
     for name, s in report["stages"].items():
         lines.append(f"  stage {name:<10} executed {s['executed']:>5}  cached {s['cached']:>5}  {s['seconds']:9.2f} s")
     sh = report["shards"]
-    lines.append(f"shards: {sh['written']} written, {sh['skipped']} already complete")
+    lines.append(f"shards: {sh['written']} written, {sh['skipped']} already complete"
+                 + (f", {len(sh['failed'])} NOT written" if sh.get("failed") else ""))
+    for f in sh.get("failed", []):
+        lines.append(f"  {f['shard']} ({f['sequences']} sequences) not written: {f['error']}; run the same command again to resume")
     pv = report.get("previews")
     if pv and (pv["written"] or pv["failed"]):
         lines.append(f"previews: {pv['written']} written ({pv['seconds']:.1f} s), {len(pv['failed'])} failed")

@@ -251,3 +251,30 @@ def test_physics_runs_in_batches_of_sequences(tmp_path):
     assert batches == [1, 2, 2]
     ds = open_dataset(job.output)
     assert all(ds.info(s)["sim_ready"] and "physics" in ds.info(s)["kinds"] for s in ds.sequence_ids)
+
+
+def test_a_shard_that_cannot_be_written_stays_invisible_and_resumes(tmp_path):
+    """A disk that fills up mid-shard (ENOSPC after the shard's first sequence is staged): the other
+    shards are written and listed, the failed one is not visible, the job says so and exits 1; the
+    same command resumes and writes it, and the result is byte-identical to an uninterrupted run."""
+    corpus = make_corpus(tmp_path, n=5, frames=8)
+    job_path, job = make_job(tmp_path, corpus, shard_size=2, previews={"enabled": False},
+                             testing={"fail_shard_writes": [1]})
+    r = _cli("convert", str(job_path))
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "shard-00001 (2 sequences) not written: OSError:" in r.stdout and "No space left on device" in r.stdout
+    out = Path(job.output)
+    report = json.loads((out / "job_report.json").read_text())
+    assert [f["shard"] for f in report["shards"]["failed"]] == ["shard-00001"] and report["shards"]["written"] == 2
+    assert sorted(p.name for p in (out / "shards").iterdir()) == ["shard-00000", "shard-00002"]  # nothing partial, no staging left
+    assert validate(out).ok and open_dataset(out).sequence_ids == ["s000", "s001", "s004"]
+    # space is back: the same job without the fault writes the missing shard from the stored stages
+    job_path2, _ = make_job(tmp_path, corpus, shard_size=2, previews={"enabled": False})
+    r2 = _cli("convert", str(job_path2))
+    assert r2.returncode == 0, r2.stdout + r2.stderr
+    report2 = json.loads((out / "job_report.json").read_text())
+    assert report2["shards"]["written"] == 1 and report2["shards"]["skipped"] == 2 and not report2["shards"]["failed"]
+    assert open_dataset(out).sequence_ids == [f"s{i:03d}" for i in range(5)]
+    r3 = _cli("convert", str(job_path2), "--output", str(tmp_path / "clean"))
+    assert r3.returncode == 0, r3.stderr
+    assert _manifest_hashes(tmp_path / "clean") == _manifest_hashes(out)
