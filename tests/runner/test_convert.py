@@ -138,6 +138,8 @@ def test_cluster_survives_a_worker_node_dying(tmp_path):
     try:
         import ray
 
+        if ray.is_initialized():  # an earlier in-process conversion left its embedded instance up
+            ray.shutdown()
         ray.init(address=f"127.0.0.1:{port}")
         # Worker nodes join one at a time, each on its own ports: two raylets starting together on
         # one host can race for the same local socket ("bind: Address already in use").

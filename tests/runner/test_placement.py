@@ -42,6 +42,8 @@ def cluster():
     try:
         import ray
 
+        if ray.is_initialized():  # an earlier in-process conversion left its embedded instance up
+            ray.shutdown()
         ray.init(address=f"127.0.0.1:{port}")
         deadline = time.time() + 120
         while len([n for n in ray.nodes() if n["Alive"]]) < 2 and time.time() < deadline:
