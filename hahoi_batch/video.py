@@ -97,7 +97,7 @@ def probe(path: str | Path, max_frames: int = 100_000, max_pixels: int = 7680 * 
     try:
         stream = container.streams.video[0]
         stream.thread_type = "AUTO"
-        presented = _presented_seconds(container, stream)
+        presented_end = _presented_end(container, stream)
         times = []
         rotation = 0
         width = height = 0
@@ -122,9 +122,10 @@ def probe(path: str | Path, max_frames: int = 100_000, max_pixels: int = 7680 * 
         rate = stream.average_rate or stream.guessed_rate
         fps = float(rate) if rate else 0.0
         t = np.asarray(times, dtype=np.float64)
-        if presented and not np.isnan(t).any() and len(t) > 1:
+        if presented_end is not None and not np.isnan(t).any() and len(t) > 1:
             step = float(np.median(np.diff(t))) if len(t) > 2 else t[1] - t[0]
             span = t[-1] - t[0] + step  # the last frame is shown for one interval
+            presented = presented_end - t[0]  # from the first presented frame (a stream may start late)
             if span < 0.9 * presented - 2 * step:
                 raise InputError(f"{path}: truncated: frames end at {span:.2f} s of the {presented:.2f} s the container "
                                  f"presents ({len(t)} frames decoded)")
@@ -142,12 +143,16 @@ def probe(path: str | Path, max_frames: int = 100_000, max_pixels: int = 7680 * 
         container.close()
 
 
-def _presented_seconds(container, stream) -> float | None:
-    """Duration [s] the container presents for the video (edit lists applied), or None when unknown."""
+def _presented_end(container, stream) -> float | None:
+    """Presentation time [s] at which the video ends, in the stream's clock (edit lists applied), or
+    None when the container does not say. Durations count from the stream's (or container's)
+    start time, which need not be 0."""
     if stream.duration and stream.time_base:
-        return float(stream.duration * stream.time_base)
-    if container.duration:
-        return container.duration / 1_000_000  # AV_TIME_BASE
+        tb = float(stream.time_base)
+        return (stream.start_time or 0) * tb + stream.duration * tb
+    if container.duration:  # AV_TIME_BASE; some muxers (Matroska) count the duration from 0, not from the start
+        start, dur = (container.start_time or 0) / 1_000_000, container.duration / 1_000_000
+        return dur if dur > start else start + dur
     return None
 
 

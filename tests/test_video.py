@@ -196,7 +196,7 @@ def test_truncation_is_found_from_the_presented_duration(ten_seconds, tmp_path):
 
 SRC_2S = ["-f", "lavfi", "-i", "testsrc=size=160x120:rate=30", "-t", "2", "-pix_fmt", "yuv420p"]
 CONTAINER_CASES = {
-    # name: (output file, encoder arguments, expected (width, height))
+    # name: (output file, encoder arguments, expected (width, height)[, expected frames, default 60])
     "mp4-moov-at-end": ("a.mp4", ["-c:v", "libx264"], (160, 120)),
     "mp4-faststart": ("a.mp4", ["-c:v", "libx264", "-movflags", "+faststart"], (160, 120)),
     "mp4-bframes": ("a.mp4", ["-c:v", "libx264", "-bf", "3", "-b_strategy", "0"], (160, 120)),
@@ -206,20 +206,25 @@ CONTAINER_CASES = {
     "webm-vp9": ("a.webm", ["-c:v", "libvpx-vp9", "-deadline", "realtime", "-cpu-used", "8"], (160, 120)),
     "mov-h264": ("a.mov", ["-c:v", "libx264"], (160, 120)),
     "avi-mpeg4": ("a.avi", ["-c:v", "mpeg4"], (160, 120)),
+    "mov-hevc": ("a.mov", ["-c:v", "libx265", "-tag:v", "hvc1", "-x265-params", "log-level=error"], (160, 120)),  # phones
+    # frames shifted before 0 are hidden by the edit list: the decoder presents the last 1.5 s
+    "mp4-negative-start": ("a.mp4", ["-c:v", "libx264", "-output_ts_offset", "-0.5"], (160, 120), 45),
+    "mkv-offset-start": ("a.mkv", ["-c:v", "libx264", "-output_ts_offset", "3.0"], (160, 120)),
 }
 
 
 @pytest.mark.parametrize("case", sorted(CONTAINER_CASES))
 def test_containers_and_codecs_give_every_frame_with_its_time(case, tmp_path):
-    name, enc, size = CONTAINER_CASES[case]
+    name, enc, size, *frames = CONTAINER_CASES[case]
+    frames = frames[0] if frames else 60
     path = tmp_path / name
     _ffmpeg(*SRC_2S, *enc, path)
     if case == "mp4-rotated-90":  # ffmpeg 5 writes the display matrix from the tag only when copying
         _ffmpeg("-i", path, "-c", "copy", "-metadata:s:v:0", "rotate=90", path := tmp_path / "rotated.mp4")
     info = probe(path)
     t = np.asarray(info.times)
-    assert (info.width, info.height) == size and info.frame_count == 60, (case, info.frame_count)
-    assert t[0] == 0.0 and np.all(np.diff(t) > 0) and t[-1] == pytest.approx(59 / 30, abs=2e-3)
+    assert (info.width, info.height) == size and info.frame_count == frames, (case, info.frame_count)
+    assert t[0] == 0.0 and np.all(np.diff(t) > 0) and t[-1] == pytest.approx((frames - 1) / 30, abs=2e-3)
     assert info.fps == pytest.approx(30, rel=1e-3) and not info.variable_rate
 
 
