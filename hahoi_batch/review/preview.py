@@ -124,6 +124,7 @@ class _Panel:
     re-posed and recoloured per frame."""
 
     def __init__(self, seq: Sequence, body, traj: Trajectory, ground: np.ndarray | None, device):
+        """ground: (x, y, half side) [m] of a checker ground square at z = 0, or None for none."""
         self.traj = traj
         self.part_of_vertex = np.asarray(body.part_of_vertex())
         b = traj.body
@@ -173,9 +174,10 @@ def render_preview(seq: Sequence, body, config: PreviewConfig = PreviewConfig(),
     s = h / cam.height
     wa, w3 = _even(cam.width * s), _even(h * 4 / 3)
     K3, w2c3 = view_camera([kin] + ([phys] if phys is not None else []), w3, h)
-    centre = -w2c3[:, :3].T @ w2c3[:, 3]  # the eye; the ground is centred under the scene instead
-    pts = kin.body.root_pos
-    ground = np.array([pts[:, 0].mean(), pts[:, 1].mean(), 4.0 + float(np.linalg.norm(centre[:2] - pts[:, :2].mean(0)))])
+    # the ground: a square (x, y, half side) [m] under the body, reaching past the 3D camera
+    eye = -w2c3[:, :3].T @ w2c3[:, 3]
+    under = kin.body.root_pos[:, :2].mean(0)
+    ground = np.array([under[0], under[1], 4.0 + float(np.linalg.norm(eye[:2] - under))])
     device = config.device
     overlay = _Panel(seq, body, kin, None, device)
     kin3 = _Panel(seq, body, kin, ground, device)
