@@ -169,15 +169,12 @@ def _cmd_job(args) -> int:
 
 
 def _cmd_preview(args) -> int:
-    from hahoi_batch.dataset import open_dataset
     from hahoi_batch.review.config import PreviewConfig
     from hahoi_batch.review.preview import preview_dataset
 
-    root = Path(args.path)
-    name = open_dataset(root.parent.parent if (root / "manifest.json").is_file() else root).body_model.name
     overrides = {k: v for k, v in (("max_frames", args.max_frames), ("height", args.height), ("device", args.device)) if v is not None}
     files = preview_dataset(args.path, args.sequence, args.out, PreviewConfig(**overrides),
-                            body=_body(name, args.body_model_dir, args.body_gender), log=print)
+                            body_loader=lambda name: _body(name, args.body_model_dir, args.body_gender), log=print)
     print(f"{len(files)} previews written")
     return 0
 

@@ -15,7 +15,6 @@ renderer is the project's own (``geometry.render``, Warp on the CPU or a GPU).
 
 from __future__ import annotations
 
-import contextlib
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -207,13 +206,14 @@ def render_preview(seq: Sequence, body, config: PreviewConfig = PreviewConfig(),
             _label(panel_a, f"overlay  frame {t + 1}/{T}")
             if note:
                 _label(panel_a, note, (255, 210, 120), row=1)
-            panel_b = kin3.draw(t, v_kin[j], K3, w2c3, w3, h)["rgb"].copy()
+            kin_rgb = kin3.draw(t, v_kin[j], K3, w2c3, w3, h)["rgb"]
+            panel_b = kin_rgb.copy()
             _label(panel_b, "kinematic")
             if phys3 is not None:
                 panel_c = phys3.draw(t, v_phys[j], K3, w2c3, w3, h)["rgb"].copy()
                 _label(panel_c, f"physics: {status}", OK_GREEN if status == "success" else FAIL_RED)
             else:
-                panel_c = (kin3.draw(t, v_kin[j], K3, w2c3, w3, h)["rgb"] * 0.45).astype(np.uint8)
+                panel_c = (kin_rgb * 0.45).astype(np.uint8)  # the reference, dimmed: the same render as (b)
                 colour = FAIL_RED if sim is not None else (200, 200, 200)
                 _label(panel_c, f"physics: {status}", colour)
                 if reason:
@@ -238,18 +238,14 @@ def _wrap(text: str, width: int) -> list[str]:
 def _video_frames(video: Path | None, times: np.ndarray, size: tuple[int, int]) -> Iterator[np.ndarray]:
     """The video's frames at ``times`` (upright, ``size`` (w, h)); stops early on a decoding error."""
     if video is None:
-        return iter(())
+        return
+    import av
 
-    def gen():
-        with contextlib.suppress(InputError, OSError, ValueError):
-            import av
-
-            try:
-                for _, img in frames_at(video, times, size=size):
-                    yield img
-            except av.error.FFmpegError:
-                return
-    return gen()
+    try:
+        for _, img in frames_at(video, times, size=size):
+            yield img
+    except (InputError, OSError, ValueError, av.error.FFmpegError):
+        return
 
 
 def _encode(path: Path, image: np.ndarray, ext: str, params=()) -> None:
@@ -303,10 +299,10 @@ def write_preview(seq: Sequence, body, out_dir: str | Path, config: PreviewConfi
 
 
 def preview_dataset(path: str | Path, sequence_ids: list[str] | None = None, out: str | Path | None = None,
-                    config: PreviewConfig = PreviewConfig(), body=None, log=None) -> list[PreviewFiles]:
+                    config: PreviewConfig = PreviewConfig(), body_loader=None, log=None) -> list[PreviewFiles]:
     """Previews of the sequences of a dataset root or of one shard directory (all, or
-    ``sequence_ids``) into ``out`` (default ``<root>/previews``). ``body``: the body model (default
-    the dataset's, ``bodies.load_body``); ``log`` gets one line per sequence."""
+    ``sequence_ids``) into ``out`` (default ``<root>/previews``). ``body_loader``: the dataset's
+    body-model name -> body model (default ``bodies.load_body``); ``log`` gets one line per sequence."""
     from hahoi_batch.bodies import load_body
     from hahoi_batch.dataset import open_dataset
 
@@ -321,7 +317,7 @@ def preview_dataset(path: str | Path, sequence_ids: list[str] | None = None, out
     missing = [i for i in ids if i not in set(ds.sequence_ids)]
     if missing:
         raise KeyError(f"{path}: no sequence {', '.join(map(repr, missing[:5]))} (it has {len(ds)})")
-    body = body or load_body(ds.body_model.name)
+    body = (body_loader or load_body)(ds.body_model.name)
     out_dir = Path(out) if out is not None else p / PREVIEW_DIR
     written = []
     for i, sid in enumerate(ids, 1):

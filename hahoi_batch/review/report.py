@@ -124,8 +124,8 @@ def build_report(root: str | Path) -> str:
                f"{_num(counts.get('from_previous_run', 0))}</tr></table>")
 
     # --- previews ---
-    thumbs = [(r, _preview(root, r["sequence_id"])) for r in rows]
-    thumbs = [(r, p) for r, p in thumbs if p]
+    previews = {r["sequence_id"]: _preview(root, r["sequence_id"]) for r in rows}  # looked up once, used twice
+    thumbs = [(r, previews[r["sequence_id"]]) for r in rows if previews[r["sequence_id"]]]
     out.append('<h2 id="previews">Previews</h2><p class="muted">frame: green simulation-ready, red physics failed, '
                'purple not simulated; click for the MP4</p>')
     if not thumbs:
@@ -200,7 +200,7 @@ def build_report(root: str | Path) -> str:
     for r in ordered:
         if shown >= MAX_ROWS:
             break
-        p = _preview(root, r["sequence_id"])
+        p = previews[r["sequence_id"]]
         img = f'<a href="{_e(p.get("video", p["thumb"]))}"><img src="{_e(p["thumb"])}" alt="" loading="lazy"></a>' if p else ""
         cls = "" if r.get("sim_ready") else ' class="notready"'
         out.append(f"<tr{cls}><td>{img}</td><td>{_e(r['sequence_id'])}</td><td>converted</td>{_num(r.get('frame_count'))}"

@@ -217,8 +217,7 @@ def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Sta
 
     remaining = collections.Counter(index for index, _ in todo)
     ok_records: dict[int, list[SequenceRecord]] = collections.defaultdict(list)
-    in_flight: dict = {}  # last chained ref -> shard index
-    chains: dict = {}  # last chained ref -> [(stage name, ref)] of its steps, for the progress line
+    in_flight: dict = {}  # last chained ref -> (shard index, [(stage name, ref)] of its steps, for the progress line)
     waiting: list[tuple[int, SequenceRecord]] = []  # records waiting for a batch of the last stage
     batches: dict = {}  # batch ref -> shard indices
     shard_refs: dict = {}
@@ -245,10 +244,11 @@ def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Sta
 
     def stages_running() -> dict[str, int]:
         """Sequences per stage now running (or waiting for resources), in graph order."""
-        steps = [ref for chain in chains.values() for _, ref in chain]
+        chains = [chain for _, chain in in_flight.values()]
+        steps = [ref for chain in chains for _, ref in chain]
         done = set(ray.wait(steps, num_returns=len(steps), timeout=0)[0]) if steps else set()
         counts = collections.Counter()
-        for chain in chains.values():
+        for chain in chains:
             counts[next((name for name, ref in chain if ref not in done), chain[-1][0])] += 1
         for recs in batches.values():
             counts[last.name] += len(recs)
@@ -268,8 +268,7 @@ def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Sta
                 for s in chained[1:]:
                     ref = step_t[s.name].remote(s.name, job_ref, graph_ref, ref)
                     chain.append((s.name, ref))
-                in_flight[ref] = index
-                chains[ref] = chain
+                in_flight[ref] = (index, chain)
             # full batches; the last, partial one when nothing else can join it
             while len(waiting) >= batch_size or (waiting and not in_flight and (not queue or running() >= max_in_flight)):
                 group, waiting[:] = waiting[:batch_size], waiting[batch_size:]
@@ -308,8 +307,7 @@ def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Sta
                     for index, rec in zip(batches.pop(ref), ray.get(ref)):
                         finish(index, rec)
                 else:
-                    index, rec = in_flight.pop(ref), ray.get(ref)
-                    chains.pop(ref, None)
+                    (index, _), rec = in_flight.pop(ref), ray.get(ref)
                     if batch_size > 1 and rec.ok:
                         waiting.append((index, rec))
                     else:
