@@ -19,7 +19,9 @@ def _cmd_convert(args) -> int:
 
     overrides = {}
     if args.output:
-        overrides["output"] = str(Path(args.output).resolve())
+        from hahoi_batch.storage import is_uri
+
+        overrides["output"] = args.output if is_uri(args.output) else str(Path(args.output).resolve())
     if args.address:
         overrides["ray.address"] = args.address
     if args.job is None:
@@ -85,7 +87,9 @@ def _cmd_convert(args) -> int:
 def _cmd_validate(args) -> int:
     from hahoi_batch.validate import validate
 
-    if not Path(args.path).exists():
+    from hahoi_batch.storage import is_uri
+
+    if not is_uri(args.path) and not Path(args.path).exists():
         raise UsageError(f"{args.path}: no such file or directory")
     report = validate(args.path)
     if args.json:

@@ -99,8 +99,8 @@ class Job(Strict):
 
     name: str = Field("job", pattern=SEQUENCE_ID_PATTERN)
     corpus: Corpus
-    output: str = Field(description="Dataset root to write (created; resumed when it holds this job's dataset).")
-    work_dir: str | None = Field(None, description="Content-addressed stage outputs; default <output>/.work. Must be shared storage on a cluster.")
+    output: str = Field(description="Dataset root to write (created; resumed when it holds this job's dataset): a directory or an fsspec URI (s3://bucket/prefix).")
+    work_dir: str | None = Field(None, description="Content-addressed stage outputs; default <output>/.work (required when output is a URI). Must be shared storage on a cluster.")
     shard_size: int = Field(64, ge=1, le=100_000, description="Sequences per shard (by corpus order).")
     body_model: BodyModelConfig = BodyModelConfig()
     stages: Stages = Stages()
@@ -123,6 +123,17 @@ class Job(Strict):
         entry = output_inside_corpus(self.output, self.corpus)
         if entry is not None:
             raise ValueError(f"output {self.output!r} lies inside corpus input {entry!r}; converted files would be read back as inputs")
+        return self
+
+    @model_validator(mode="after")
+    def _work_dir_for_object_store(self):
+        from hahoi_batch.storage import is_uri
+
+        if is_uri(self.output) and self.work_dir is None:
+            raise ValueError(f"output {self.output!r} is an object store: set work_dir to a directory every node can read "
+                             "(stage outputs and scratch space are files)")
+        if self.work_dir is not None and is_uri(self.work_dir):
+            raise ValueError(f"work_dir {self.work_dir!r} must be a directory (local or shared storage), not a URI")
         return self
 
     @property

@@ -23,6 +23,7 @@ import pyarrow.parquet as pq
 from hahoi_batch import layout, schema
 from hahoi_batch.export import arrow
 from hahoi_batch.layout import BodyModelInfo, DatasetInfo
+from hahoi_batch.storage import Root
 from hahoi_batch.structures import (
     TRACKER_MODES,
     BodyTrack,
@@ -42,8 +43,9 @@ def _known_columns(table: str) -> list[str]:
 class Dataset:
     """A read-only view of a dataset root, optionally restricted to some sequences."""
 
-    def __init__(self, root: Path, meta: DatasetInfo, shards: list[str], sequences: pa.Table):
+    def __init__(self, root: Root, meta: DatasetInfo, shards: list[str], sequences: pa.Table):
         self.root = root
+        """Where the dataset lives (``storage.Root``: a directory or an fsspec URI)."""
         self.meta = meta
         """The dataset's ``dataset.json``."""
         self.shards = shards
@@ -91,8 +93,9 @@ class Dataset:
 
     # -- frames -------------------------------------------------------------------------------
 
-    def _frames_path(self, shard: str) -> Path:
-        return layout.shard_dir(self.root, shard) / layout.FRAMES_PARQUET
+    def _file(self, shard: str, rel: str) -> str:
+        """A shard file's path as ``self.root``'s filesystem names it."""
+        return self.root.join(f"{layout.SHARDS_DIR}/{shard}/{rel}")
 
     def _check(self, sequence_id: str) -> str:
         try:
@@ -105,7 +108,8 @@ class Dataset:
         ``hand_pos`` (T, 42, 3), ``world_to_camera`` (T, 12) etc. as in schemas/README.md."""
         shard = self._check(sequence_id)
         table = pq.read_table(
-            self._frames_path(shard),
+            self._file(shard, layout.FRAMES_PARQUET),
+            filesystem=self.root.arrow_filesystem,
             columns=_known_columns("frames"),
             filters=[("sequence_id", "=", sequence_id), ("kind", "=", kind)],
         )
@@ -127,10 +131,10 @@ class Dataset:
         cols = columns or _known_columns("frames")
         read_cols = list(dict.fromkeys(["sequence_id", "kind", *cols]))
         for shard in self.shards:
-            path = self._frames_path(shard)
-            if not path.exists():
+            rel = f"{layout.SHARDS_DIR}/{shard}/{layout.FRAMES_PARQUET}"
+            if not self.root.exists(rel):
                 continue
-            pf = pq.ParquetFile(path)
+            pf = pq.ParquetFile(self.root.join(rel), filesystem=self.root.arrow_filesystem)
             for batch in pf.iter_batches(batch_size=batch_size, columns=read_cols):
                 table = pa.Table.from_batches([batch])
                 mask = pc.is_in(table["sequence_id"], pa.array(sorted(wanted)))
@@ -145,8 +149,8 @@ class Dataset:
         import trimesh
 
         info = self.info(sequence_id)
-        path = layout.shard_dir(self.root, info["shard"]) / info["object_mesh"]
-        tm = trimesh.load(path, process=False, force="mesh")
+        with self.root.open(f"{layout.SHARDS_DIR}/{info['shard']}/{info['object_mesh']}") as f:
+            tm = trimesh.load(f, file_type="ply", process=False, force="mesh")
         return ObjectMesh(
             vertices=np.asarray(tm.vertices, np.float32),
             faces=np.asarray(tm.faces, np.int32),
@@ -187,7 +191,7 @@ class Dataset:
         rel = info.get("simulation")
         if not rel:
             return None
-        return npz.load(layout.shard_dir(self.root, self._shard_of[sequence_id]) / rel, Simulation)
+        return npz.loads(self.root.read_bytes(f"{layout.SHARDS_DIR}/{self._shard_of[sequence_id]}/{rel}"), Simulation)
 
 
 def _columns(table: pa.Table, as_torch: bool) -> dict:
@@ -234,12 +238,12 @@ def _trajectory(cols: dict, info: dict) -> Trajectory:
     )
 
 
-def _read_sequences(path: Path) -> pa.Table:
+def _read_sequences(path: str, filesystem=None) -> pa.Table:
     """A shard's sequences table in this schema's columns; columns a shard of an earlier minor
     version lacks (all nullable) are null."""
     target = schema.arrow_schema("sequences")
-    present = set(pq.read_schema(path).names)
-    t = pq.read_table(path, columns=[f.name for f in target if f.name in present])
+    present = set(pq.read_schema(path, filesystem=filesystem).names)
+    t = pq.read_table(path, columns=[f.name for f in target if f.name in present], filesystem=filesystem)
     cols = [t[f.name] if f.name in present else pa.nulls(t.num_rows, f.type) for f in target]
     return pa.Table.from_arrays(cols, schema=target)
 
@@ -267,14 +271,15 @@ def replay(sim: Simulation) -> np.ndarray:
 
 
 def open_dataset(path: str | Path) -> Dataset:
-    """Open a dataset root (the directory holding ``dataset.json``). FileNotFoundError when there
-    is none, ValueError when it is unreadable, invalid or of another major schema version."""
-    root = Path(path)
+    """Open a dataset root: the directory holding ``dataset.json``, or its fsspec URI
+    (``s3://bucket/prefix``; credentials from the filesystem's environment). FileNotFoundError when
+    there is none, ValueError when it is unreadable, invalid or of another major schema version."""
+    root = Root.of(path)
     meta = layout.read_dataset_info(root)
     shards = [name for name, _ in layout.complete_shards(root)]
     tables = []
     for name in shards:
-        t = _read_sequences(layout.shard_dir(root, name) / layout.SEQUENCES_PARQUET)
+        t = _read_sequences(root.join(f"{layout.SHARDS_DIR}/{name}/{layout.SEQUENCES_PARQUET}"), root.arrow_filesystem)
         tables.append(t.append_column("shard", pa.array([name] * t.num_rows, pa.string())))
     if tables:
         sequences = pa.concat_tables(tables)

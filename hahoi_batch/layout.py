@@ -28,6 +28,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from hahoi_batch.storage import Root
+
 if TYPE_CHECKING:
     from hahoi_batch.bodies.base import BodyModel
 
@@ -357,38 +359,39 @@ class Manifest:
 # it loads pyarrow for the Arrow schemas, which importing this module must not.
 
 
-def read_dataset_info(root: str | Path) -> DatasetInfo:
-    """The ``dataset.json`` of the dataset at ``root``. FileNotFoundError when there is none;
-    ``schema.SchemaVersionError`` for another major version; ValueError when it is not valid JSON
-    or not valid against dataset.schema.json."""
+def read_dataset_info(root: str | Path | Root) -> DatasetInfo:
+    """The ``dataset.json`` of the dataset at ``root`` (a directory or an fsspec URI).
+    FileNotFoundError when there is none; ``schema.SchemaVersionError`` for another major version;
+    ValueError when it is not valid JSON or not valid against dataset.schema.json."""
     from hahoi_batch import schema
 
-    root = Path(root)
-    path = root / DATASET_JSON
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no {DATASET_JSON}; is {root} a hahoi dataset root?")
+    root = Root.of(root)
+    where = root.display(DATASET_JSON)
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
+        data = root.read_bytes(DATASET_JSON)
+    except (FileNotFoundError, IsADirectoryError, NotADirectoryError):
+        raise FileNotFoundError(f"{where}: no {DATASET_JSON}; is {root} a hahoi dataset root?") from None
+    try:
+        doc = json.loads(data.decode("utf-8"))
     except ValueError as e:
-        raise ValueError(f"{path}: not valid JSON ({e})") from e
+        raise ValueError(f"{where}: not valid JSON ({e})") from e
     if not isinstance(doc, dict):
-        raise ValueError(f"{path}: invalid {DATASET_JSON}: not a JSON object")
-    schema.check_version(doc.get("schema_version", ""), str(path))
+        raise ValueError(f"{where}: invalid {DATASET_JSON}: not a JSON object")
+    schema.check_version(doc.get("schema_version", ""), where)
     errors = schema.json_errors("dataset", doc)
     if errors:
-        raise ValueError(f"{path}: invalid {DATASET_JSON}: {errors[0]}")
+        raise ValueError(f"{where}: invalid {DATASET_JSON}: {errors[0]}")
     return DatasetInfo.from_json(doc)
 
 
-def read_manifest(shard_dir: str | Path) -> Manifest | None:
+def read_manifest(shard_dir: str | Path | Root) -> Manifest | None:
     """The shard's manifest if it exists, parses and is valid with a supported version, else None."""
     from hahoi_batch import schema
 
-    path = Path(shard_dir) / MANIFEST_JSON
+    d = Root.of(shard_dir)
     try:
-        with open(path, encoding="utf-8") as f:
-            doc = json.load(f)
-        schema.check_version(doc.get("schema_version", ""), str(path))
+        doc = json.loads(d.read_bytes(MANIFEST_JSON).decode("utf-8"))
+        schema.check_version(doc.get("schema_version", ""), d.display(MANIFEST_JSON))
     except (OSError, ValueError, AttributeError):  # AttributeError: JSON that is not an object
         return None
     if schema.json_errors("manifest", doc):
@@ -396,12 +399,16 @@ def read_manifest(shard_dir: str | Path) -> Manifest | None:
     return Manifest.from_json(doc)
 
 
-def complete_shards(root: str | Path) -> list[tuple[str, Manifest]]:
+def shard_root(root: str | Path | Root, name: str) -> Root:
+    """The complete shard ``name`` of ``root`` as a :class:`Root` (local or remote)."""
+    return Root.of(root).child(f"{SHARDS_DIR}/{name}")
+
+
+def complete_shards(root: str | Path | Root) -> list[tuple[str, Manifest]]:
     """(directory name, manifest) of every shard of ``root`` with a valid manifest, by name."""
-    shards = Path(root) / SHARDS_DIR
+    root = Root.of(root)
     out = []
-    if shards.is_dir():
-        for d in sorted(shards.iterdir()):
-            if SHARD_RE.match(d.name) and d.is_dir() and (m := read_manifest(d)) is not None:
-                out.append((d.name, m))
+    for name in root.listdir(SHARDS_DIR, dirs_only=True):
+        if SHARD_RE.match(name) and (m := read_manifest(shard_root(root, name))) is not None:
+            out.append((name, m))
     return out

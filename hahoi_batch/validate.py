@@ -24,7 +24,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from hahoi_batch import schema
+from hahoi_batch import layout, schema
 from hahoi_batch.atomic import sha256_file
 from hahoi_batch.export import arrow
 from hahoi_batch.layout import (
@@ -38,6 +38,7 @@ from hahoi_batch.layout import (
     TRAJECTORY_KINDS,
     Manifest,
 )
+from hahoi_batch.storage import Root
 from hahoi_batch.structures import TRACKER_MODES
 
 QUAT_TOL = 1e-3
@@ -96,32 +97,41 @@ class Report:
 
 
 def validate(path: str | Path) -> Report:
-    """Validate a dataset root or a single shard directory."""
-    path = Path(path)
-    report = Report(str(path))
-    if not path.exists():
-        report.add(str(path), "", "does not exist")
-    elif (path / DATASET_JSON).exists() or (path / SHARDS_DIR).is_dir():
-        _validate_dataset(path, report)
-    elif path.is_dir():
+    """Validate a dataset root or a single shard directory, local or under an fsspec URI (a
+    remote shard is downloaded to a temporary directory, one shard at a time, and checked there:
+    every byte is hashed either way)."""
+    try:
+        root = Root.of(path)
+    except OSError as e:
+        report = Report(str(path))
+        report.add(str(path), "", str(e))
+        return report
+    report = Report(root.uri)
+    if not root.exists():
+        report.add(root.uri, "", "does not exist")
+    elif root.is_file(DATASET_JSON) or root.is_dir(SHARDS_DIR):
+        _validate_dataset(root, report)
+    elif root.is_dir():
         body = None
-        parent_meta = path.parent.parent / DATASET_JSON
-        if path.parent.name == SHARDS_DIR and parent_meta.is_file():
-            body = _load_json(parent_meta, report, DATASET_JSON)
-            body = body.get("body_model") if isinstance(body, dict) else None
-        _validate_shard(path, path.name, body, report)
+        parent = PurePosixPath(root.uri)
+        if parent.parent.name == SHARDS_DIR:
+            meta_root = Root.of(root.uri.rsplit("/", 2)[0] if root.remote else Path(root.uri).parent.parent)
+            if meta_root.is_file(DATASET_JSON):
+                body = _load_json(meta_root, DATASET_JSON, report, DATASET_JSON)
+                body = body.get("body_model") if isinstance(body, dict) else None
+        with root.local_dir() as d:
+            _validate_shard(d, parent.name, body, report)
     else:
-        report.add(str(path), "", "is neither a dataset root (with dataset.json) nor a shard directory")
+        report.add(root.uri, "", "is neither a dataset root (with dataset.json) nor a shard directory")
     return report
 
 
 # --- dataset -------------------------------------------------------------------------------
 
 
-def _load_json(path: Path, report: Report, name: str):
+def _load_json(root: Root | Path, rel: str, report: Report, name: str):
     try:
-        with open(path, encoding="utf-8") as f:
-            return json.load(f)
+        return json.loads(Root.of(root).read_bytes(rel).decode("utf-8"))
     except FileNotFoundError:
         report.add(name, "", "missing")
     except (OSError, UnicodeDecodeError, ValueError) as e:
@@ -137,10 +147,10 @@ def _check_version(doc: dict, name: str, report: Report) -> tuple[int, int, int]
         return None
 
 
-def _validate_dataset(root: Path, report: Report) -> None:
+def _validate_dataset(root: Root, report: Report) -> None:
     # dataset.json is walked as parsed JSON, not as a layout.DatasetInfo: a document that breaks
     # its schema is reported, and its shards are still checked against what it does say.
-    meta = _load_json(root / DATASET_JSON, report, DATASET_JSON)
+    meta = _load_json(root, DATASET_JSON, report, DATASET_JSON)
     body = None
     listed: dict[str, dict] = {}
     if isinstance(meta, dict):
@@ -151,8 +161,9 @@ def _validate_dataset(root: Path, report: Report) -> None:
         body = meta.get("body_model") if isinstance(meta.get("body_model"), dict) else None
         shards = meta.get("shards")
         listed = {s.get("name"): s for s in (shards if isinstance(shards, list) else []) if isinstance(s, dict)}
-    shards_dir = root / SHARDS_DIR
-    on_disk = sorted(d.name for d in shards_dir.iterdir() if d.is_dir()) if shards_dir.is_dir() else []
+    on_disk = root.listdir(SHARDS_DIR, dirs_only=True)
+    if root.remote:  # an upload that has not written its manifest yet is a shard being written
+        on_disk = [n for n in on_disk if n in listed or layout.read_manifest(layout.shard_root(root, n)) is not None]
     for name in on_disk:
         if name.startswith(STAGING_PREFIX):
             continue  # a shard being written; not part of the dataset yet
@@ -162,23 +173,24 @@ def _validate_dataset(root: Path, report: Report) -> None:
         if name not in listed and meta is not None:
             report.add(f"{SHARDS_DIR}/{name}", "", f"not listed in {DATASET_JSON}")
     for name, entry in listed.items():
-        d = shards_dir / str(name)
-        if not d.is_dir():
+        if not isinstance(name, str) or not root.is_dir(f"{SHARDS_DIR}/{name}"):
             report.add(DATASET_JSON, f"shards[{name}]", f"shard directory {SHARDS_DIR}/{name} is missing")
             continue
-        manifest_path = d / MANIFEST_JSON
-        if manifest_path.is_file():
-            digest = hashlib.sha256(manifest_path.read_bytes()).hexdigest()
-            if digest != entry.get("manifest_sha256"):
-                report.add(DATASET_JSON, f"shards[{name}].manifest_sha256", f"expected {entry.get('manifest_sha256')}, found {digest}")
-        counts = _validate_shard(d, f"{SHARDS_DIR}/{name}", body, report)
+        with root.local_dir(f"{SHARDS_DIR}/{name}") as d:
+            manifest_path = d / MANIFEST_JSON
+            if manifest_path.is_file():
+                digest = hashlib.sha256(manifest_path.read_bytes()).hexdigest()
+                if digest != entry.get("manifest_sha256"):
+                    report.add(DATASET_JSON, f"shards[{name}].manifest_sha256", f"expected {entry.get('manifest_sha256')}, found {digest}")
+            counts = _validate_shard(d, f"{SHARDS_DIR}/{name}", body, report)
         if counts is not None:
             for key in ("sequences", "frames"):
                 if counts[key] != entry.get(key):
                     report.add(DATASET_JSON, f"shards[{name}].{key}", f"expected {counts[key]} (from the shard), found {entry.get(key)}")
     for name in on_disk:
         if SHARD_RE.match(name) and name not in listed:
-            _validate_shard(shards_dir / name, f"{SHARDS_DIR}/{name}", body, report)
+            with root.local_dir(f"{SHARDS_DIR}/{name}") as d:
+                _validate_shard(d, f"{SHARDS_DIR}/{name}", body, report)
     if isinstance(meta, dict) and isinstance(meta.get("counts"), dict):
         for key in ("sequences", "frames"):
             total = sum(int(s.get(key, 0) or 0) for s in listed.values())
@@ -203,7 +215,7 @@ def _validate_shard(d: Path, label: str, body: dict | None, report: Report) -> d
     if not (d / MANIFEST_JSON).is_file():
         report.add(mname, "", "missing: the shard is incomplete (a shard becomes valid only once its manifest is written)")
         return None
-    doc = _load_json(d / MANIFEST_JSON, report, mname)
+    doc = _load_json(d, MANIFEST_JSON, report, mname)
     if not isinstance(doc, dict):
         return None
     version = _check_version(doc, mname, report)

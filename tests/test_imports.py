@@ -22,8 +22,8 @@ PACKAGE = "hahoi_batch"
 
 LAYERS: tuple[tuple[str, ...], ...] = (
     # base: the version, file and schema utilities, the dataset's layout, the config base classes,
-    # the in-memory structures and video decoding
-    ("hahoi_batch", "hahoi_batch.atomic", "hahoi_batch.configbase", "hahoi_batch.schema", "hahoi_batch.layout",
+    # local or object-store roots, the in-memory structures and video decoding
+    ("hahoi_batch", "hahoi_batch.atomic", "hahoi_batch.configbase", "hahoi_batch.schema", "hahoi_batch.layout", "hahoi_batch.storage",
      "hahoi_batch.structures", "hahoi_batch.npz", "hahoi_batch.video"),
     ("hahoi_batch.geometry",),  # rotations, metrics, rendering
     ("hahoi_batch.bodies",),  # body models

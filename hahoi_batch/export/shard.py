@@ -10,7 +10,9 @@ Usage, like a LeRobot dataset writer::
     ds.finalize()
 
 Every file is written under a temporary name and renamed; the shard directory itself becomes
-visible only once its manifest exists, so a killed writer leaves nothing a reader accepts.
+visible only once its manifest exists, so a killed writer leaves nothing a reader accepts. The
+root may be an object store (an fsspec URI, :mod:`hahoi_batch.storage`): a shard is then staged
+locally and uploaded with its manifest last, to the same effect.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import contextlib
 import hashlib
 import os
 import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +31,7 @@ import pyarrow.parquet as pq
 from hahoi_batch import __version__, atomic, layout, schema
 from hahoi_batch.bodies.base import BodyModel
 from hahoi_batch.export import arrow
+from hahoi_batch.storage import Root
 from hahoi_batch.layout import BodyModelInfo, DatasetInfo, Manifest, ShardEntry, shard_name
 from hahoi_batch.structures import ObjectMesh, Sequence
 
@@ -56,17 +60,23 @@ class ShardWriter:
     Sequences must be added in ascending ``sequence_id`` order (frames.parquet is sorted by it).
     """
 
-    def __init__(self, root: Path, index: int, body: BodyModel):
-        self.root = Path(root)
+    def __init__(self, root: "str | Path | Root", index: int, body: BodyModel, scratch: str | Path | None = None):
+        """``root``: the dataset root (a directory or an fsspec URI). A local shard is staged in
+        ``shards/.staging-shard-NNNNN`` and renamed into place; a remote one is staged in a
+        temporary directory under ``scratch`` (default: the system's) and uploaded, manifest last."""
+        self.root = Root.of(root)
         self.name = shard_name(index)
         self.body = body
-        self.final_dir = layout.shard_dir(self.root, self.name)
-        if self.final_dir.exists():
-            raise DatasetError(f"{self.final_dir}: shard already exists; refusing to overwrite it")
-        self.dir = layout.staging_dir(self.root, self.name)
-        if self.dir.exists():  # left by a killed run: rebuilt from scratch (writes are deterministic)
-            shutil.rmtree(self.dir)
-        self.dir.mkdir(parents=True)
+        rel = f"{layout.SHARDS_DIR}/{self.name}"
+        if layout.read_manifest(self.root.child(rel)) is not None or (not self.root.remote and self.root.exists(rel)):
+            raise DatasetError(f"{self.root.display(rel)}: shard already exists; refusing to overwrite it")
+        if self.root.remote:
+            self.dir = Path(tempfile.mkdtemp(prefix=f"{layout.STAGING_PREFIX}{self.name}-", dir=scratch))
+        else:
+            self.dir = layout.staging_dir(self.root.local(), self.name)
+            if self.dir.exists():  # left by a killed run: rebuilt from scratch (writes are deterministic)
+                shutil.rmtree(self.dir)
+            self.dir.mkdir(parents=True)
         self._frames_tmp = self.dir / f"{atomic.TMP_PREFIX}{layout.FRAMES_PARQUET}"
         self._frames = pq.ParquetWriter(self._frames_tmp, schema.arrow_schema("frames"), **PARQUET_OPTIONS)
         self._pending: list[pa.Table] = []
@@ -149,13 +159,27 @@ class ShardWriter:
             rows=layout.Rows(frames=self._frame_rows, sequences=len(self._rows)),
             sequence_ids=tuple(r["sequence_id"] for r in self._rows),
         ).dumps()
-        for sub in {p.parent for p in self.dir.rglob("*")} | {self.dir}:
-            _fsync_dir(sub)
-        atomic.write_text(self.dir / layout.MANIFEST_JSON, text)
-        _fsync_dir(self.dir)
-        os.replace(self.dir, self.final_dir)
-        _fsync_dir(self.final_dir.parent)
+        if self.root.remote:
+            self._upload(text)
+        else:
+            for sub in {p.parent for p in self.dir.rglob("*")} | {self.dir}:
+                _fsync_dir(sub)
+            atomic.write_text(self.dir / layout.MANIFEST_JSON, text)
+            _fsync_dir(self.dir)
+            final_dir = layout.shard_dir(self.root.local(), self.name)
+            os.replace(self.dir, final_dir)
+            _fsync_dir(final_dir.parent)
         return ShardEntry(self.name, len(self._rows), self._frame_rows, hashlib.sha256(text.encode()).hexdigest())
+
+    def _upload(self, manifest_text: str) -> None:
+        """Upload the staged files, then the manifest: until that last PUT, readers see no shard.
+        Objects left under the shard's prefix by a killed upload are removed first."""
+        rel = f"{layout.SHARDS_DIR}/{self.name}"
+        self.root.remove_tree(rel)
+        for path in sorted(p for p in self.dir.rglob("*") if p.is_file()):
+            self.root.put_file(path, f"{rel}/{path.relative_to(self.dir).as_posix()}")
+        self.root.write_text(f"{rel}/{layout.MANIFEST_JSON}", manifest_text)
+        shutil.rmtree(self.dir, ignore_errors=True)
 
     def abort(self) -> None:
         with contextlib.suppress(Exception):
@@ -173,18 +197,18 @@ def _write_mesh(path: Path, mesh: ObjectMesh) -> None:
 class DatasetWriter:
     """Creates or resumes a dataset root and keeps ``dataset.json`` in step with its shards."""
 
-    def __init__(self, root: Path, body: BodyModel, shard_size: int):
-        self.root = Path(root)
+    def __init__(self, root: "str | Path | Root", body: BodyModel, shard_size: int):
+        self.root = Root.of(root)
         self.body = body
         self.shard_size = int(shard_size)
 
     @classmethod
     def create(cls, root, body: BodyModel, shard_size: int) -> "DatasetWriter":
         """A new dataset at ``root`` (which must be empty or absent)."""
-        root = Path(root)
-        if root.exists() and any(root.iterdir()):
+        root = Root.of(root)
+        if root.listdir():
             raise DatasetError(f"{root}: not empty; use DatasetWriter.resume() to continue a dataset")
-        (root / layout.SHARDS_DIR).mkdir(parents=True, exist_ok=True)
+        root.makedirs(layout.SHARDS_DIR)
         writer = cls(root, body, shard_size)
         writer.finalize()
         return writer
@@ -192,8 +216,8 @@ class DatasetWriter:
     @classmethod
     def resume(cls, root, body: BodyModel, shard_size: int | None = None) -> "DatasetWriter":
         """Continue the dataset at ``root``; its body model and shard size must match."""
-        root = Path(root)
-        meta_path = root / layout.DATASET_JSON
+        root = Root.of(root)
+        meta_path = root.display(layout.DATASET_JSON)
         try:
             info = layout.read_dataset_info(root)
         except schema.SchemaVersionError:
@@ -209,18 +233,19 @@ class DatasetWriter:
     @classmethod
     def open(cls, root, body: BodyModel, shard_size: int) -> "DatasetWriter":
         """Resume when ``root/dataset.json`` exists, else create."""
-        root = Path(root)
-        if (root / layout.DATASET_JSON).exists():
+        root = Root.of(root)
+        if root.exists(layout.DATASET_JSON):
             return cls.resume(root, body, shard_size)
         return cls.create(root, body, shard_size)
 
     def is_complete(self, index: int) -> bool:
-        return layout.read_manifest(layout.shard_dir(self.root, shard_name(index))) is not None
+        return layout.read_manifest(layout.shard_root(self.root, shard_name(index))) is not None
 
     @contextlib.contextmanager
-    def shard(self, index: int):
-        """Context manager yielding a ShardWriter; finalizes on success, removes staging on error."""
-        writer = ShardWriter(self.root, index, self.body)
+    def shard(self, index: int, scratch: str | Path | None = None):
+        """Context manager yielding a ShardWriter; finalizes on success, removes staging on error.
+        ``scratch``: where a shard of a remote dataset is staged."""
+        writer = ShardWriter(self.root, index, self.body, scratch)
         try:
             yield writer
         except BaseException:
@@ -233,7 +258,7 @@ class DatasetWriter:
         """Rewrite dataset.json from the complete shards on disk (atomic)."""
         shards = []
         for name, manifest in layout.complete_shards(self.root):
-            text = (layout.shard_dir(self.root, name) / layout.MANIFEST_JSON).read_bytes()
+            text = layout.shard_root(self.root, name).read_bytes(layout.MANIFEST_JSON)
             shards.append(ShardEntry(name, manifest.rows.sequences, manifest.rows.frames, hashlib.sha256(text).hexdigest()))
         info = DatasetInfo(
             schema_version=schema.SCHEMA_VERSION,
@@ -243,5 +268,5 @@ class DatasetWriter:
             counts=layout.Counts.of(tuple(shards)),
             shards=tuple(shards),
         )
-        atomic.write_text(self.root / layout.DATASET_JSON, info.dumps())
+        self.root.write_text(layout.DATASET_JSON, info.dumps())
         return info

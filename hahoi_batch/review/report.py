@@ -15,9 +15,10 @@ import html
 import json
 from pathlib import Path
 
-from hahoi_batch import atomic, layout
+from hahoi_batch import layout
 from hahoi_batch.review import svg
 from hahoi_batch.review.preview import PREVIEW_DIR
+from hahoi_batch.storage import Root
 
 REPORT_HTML = "report.html"
 JOB_REPORT = "job_report.json"
@@ -64,12 +65,12 @@ def _num(x, digits: int = 3) -> str:
     return f'<td class="num">{x:.{digits}g}</td>' if isinstance(x, float) else f'<td class="num">{_e(x)}</td>'
 
 
-def _read_job_report(root: Path) -> dict | None:
-    path = root / JOB_REPORT
-    if not path.is_file():
+def _read_job_report(root: Root) -> dict | None:
+    path = root.display(JOB_REPORT)
+    if not root.is_file(JOB_REPORT):
         return None
     try:
-        doc = json.loads(path.read_text())
+        doc = json.loads(root.read_text(JOB_REPORT))
     except (OSError, json.JSONDecodeError) as e:
         raise ValueError(f"{path}: not a readable job report ({e})") from e
     if not isinstance(doc, dict):
@@ -77,7 +78,7 @@ def _read_job_report(root: Path) -> dict | None:
     return doc
 
 
-def _sequence_rows(root: Path) -> list[dict]:
+def _sequence_rows(root: Root) -> list[dict]:
     from hahoi_batch.dataset import open_dataset
 
     try:
@@ -87,17 +88,18 @@ def _sequence_rows(root: Path) -> list[dict]:
     return ds.sequences.to_pylist()
 
 
-def _preview(root: Path, sid: str) -> dict | None:
-    d = root / PREVIEW_DIR
-    files = {"video": d / f"{sid}.mp4", "sheet": d / f"{sid}.png", "thumb": d / f"{sid}.thumb.jpg"}
-    if not files["thumb"].is_file():
+def _preview(present: set[str], sid: str) -> dict | None:
+    """The preview files of ``sid`` among the names ``present`` in the previews directory."""
+    files = {"video": f"{sid}.mp4", "sheet": f"{sid}.png", "thumb": f"{sid}.thumb.jpg"}
+    if files["thumb"] not in present:
         return None
-    return {k: f"{PREVIEW_DIR}/{p.name}" for k, p in files.items() if p.is_file()}
+    return {k: f"{PREVIEW_DIR}/{name}" for k, name in files.items() if name in present}
 
 
 def build_report(root: str | Path) -> str:
-    """The report page of the dataset / job output at ``root``, as HTML text."""
-    root = Path(root)
+    """The report page of the dataset / job output at ``root`` (a directory or an fsspec URI),
+    as HTML text."""
+    root = Root.of(root)
     job = _read_job_report(root)
     rows = _sequence_rows(root)
     failures = (job or {}).get("failures", [])
@@ -105,7 +107,7 @@ def build_report(root: str | Path) -> str:
     counts = (job or {}).get("counts", {})
     total = counts.get("total", len(rows) + len(failures))
     ready = sum(bool(r.get("sim_ready")) for r in rows)
-    title = f"hahoi-batch report: {(job or {}).get('job', root.name)}"
+    title = f"hahoi-batch report: {(job or {}).get('job', root.uri.rstrip('/').rsplit('/', 1)[-1])}"
 
     out = [f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>{_e(title)}</title>"
            f"<style>{_CSS}</style></head><body>", f"<h1>{_e(title)}</h1>"]
@@ -124,7 +126,8 @@ def build_report(root: str | Path) -> str:
                f"{_num(counts.get('from_previous_run', 0))}</tr></table>")
 
     # --- previews ---
-    previews = {r["sequence_id"]: _preview(root, r["sequence_id"]) for r in rows}  # looked up once, used twice
+    present = set(root.listdir(PREVIEW_DIR))  # listed once: on an object store each lookup is a request
+    previews = {r["sequence_id"]: _preview(present, r["sequence_id"]) for r in rows}  # looked up once, used twice
     thumbs = [(r, previews[r["sequence_id"]]) for r in rows if previews[r["sequence_id"]]]
     out.append('<h2 id="previews">Previews</h2><p class="muted">frame: green simulation-ready, red physics failed, '
                'purple not simulated; click for the MP4</p>')
@@ -215,12 +218,11 @@ def build_report(root: str | Path) -> str:
     return "\n".join(out)
 
 
-def write_report(root: str | Path) -> Path:
-    """Write ``<root>/report.html`` atomically and return its path. ``root``: a job's output (a
-    dataset root with ``job_report.json``) or any dataset root."""
-    root = Path(root)
-    if not (root / layout.DATASET_JSON).is_file() and not (root / JOB_REPORT).is_file():
+def write_report(root: str | Path | Root) -> str:
+    """Write ``<root>/report.html`` atomically and return where. ``root``: a job's output (a
+    dataset root with ``job_report.json``) or any dataset root, a directory or an fsspec URI."""
+    root = Root.of(root)
+    if not root.is_file(layout.DATASET_JSON) and not root.is_file(JOB_REPORT):
         raise FileNotFoundError(f"{root}: neither a dataset ({layout.DATASET_JSON}) nor a job output ({JOB_REPORT})")
-    path = root / REPORT_HTML
-    atomic.write_text(path, build_report(root))
-    return path
+    root.write_text(REPORT_HTML, build_report(root))
+    return root.display(REPORT_HTML)

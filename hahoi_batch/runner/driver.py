@@ -18,6 +18,7 @@ import datetime as _dt
 import json
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -31,6 +32,7 @@ from hahoi_batch.runner.record import SequenceRecord
 from hahoi_batch.runner.store import Store
 from hahoi_batch.stages.base import Stage, check_graph
 from hahoi_batch.stages.graph import GRAPH
+from hahoi_batch.storage import Root
 
 SYSTEM_RETRIES = 3
 """Ray-level re-executions of a task whose worker process or node died."""
@@ -44,13 +46,13 @@ def write_shard(job: Job, index: int, records: list[SequenceRecord]) -> dict:
     """Write shard ``index`` from the successful records (a Ray task). Idempotent: a shard that
     is already complete with the same sequences is left as it is."""
     body = pipeline.body_model(job.body_model)
-    root = Path(job.output)
+    root = Root(job.output)
     ids = sorted(r.sequence_id for r in records)
-    existing = layout.read_manifest(layout.shard_dir(root, layout.shard_name(index)))
+    existing = layout.read_manifest(layout.shard_root(root, layout.shard_name(index)))
     if existing is not None and list(existing.sequence_ids) == ids:
         return {"index": index, "sequences": len(ids), "frames": existing.rows.frames, "reused": True}
     t0 = time.perf_counter()
-    writer = ShardWriter(root, index, body)
+    writer = ShardWriter(root, index, body, scratch=_scratch(job) if root.remote else None)
     try:
         for k, r in enumerate(sorted(records, key=lambda r: r.sequence_id)):
             writer.add(pipeline.load_final(r, job))
@@ -73,11 +75,25 @@ def write_preview(job: Job, rec: SequenceRecord) -> dict:
     try:
         seq = pipeline.load_final(rec, job)
         video = source_video(rec.local_path or rec.uri) if rec.kind == "video" else None
-        files = render(seq, pipeline.body_model(job.body_model), Path(job.output) / PREVIEW_DIR, job.previews, video)
+        root = Root(job.output)
+        if root.remote:  # rendered in scratch space, then uploaded whole
+            with tempfile.TemporaryDirectory(dir=_scratch(job)) as tmp:
+                files = render(seq, pipeline.body_model(job.body_model), tmp, job.previews, video)
+                for path in sorted(Path(tmp).iterdir()):
+                    root.put_file(path, f"{PREVIEW_DIR}/{path.name}")
+        else:
+            files = render(seq, pipeline.body_model(job.body_model), root.local(PREVIEW_DIR), job.previews, video)
         return {"sequence_id": rec.sequence_id, "ok": True, "frames": files.frames, "seconds": time.perf_counter() - t0}
     except Exception as e:  # noqa: BLE001 - reported in job_report.json and the HTML report
         return {"sequence_id": rec.sequence_id, "ok": False, "error": f"{type(e).__name__}: {e}",
                 "seconds": time.perf_counter() - t0}
+
+
+def _scratch(job: Job) -> Path:
+    """Local scratch space of a job whose output is an object store (staged shards, previews)."""
+    path = job.work_path / "scratch"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
 
 
 def _wants_preview(job: Job, rec: SequenceRecord) -> bool:
@@ -158,10 +174,10 @@ def plan(job: Job) -> Plan:
     shards: dict[int, list[CorpusItem]] = collections.defaultdict(list)
     for i, item in enumerate(items):
         shards[i // job.shard_size].append(item)
-    root = Path(job.output)
+    root = Root(job.output)
     complete, todo = [], []
     for index in sorted(shards):
-        done = layout.read_manifest(layout.shard_dir(root, layout.shard_name(index))) is not None
+        done = layout.read_manifest(layout.shard_root(root, layout.shard_name(index))) is not None
         (complete if done else todo).append(index)
     return Plan(items, dict(shards), complete, todo)
 
@@ -173,7 +189,7 @@ def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Sta
     check_graph(graph)
     started = _now()
     t_start = time.perf_counter()
-    root = Path(job.output)
+    root = Root(job.output)
     p = plan(job)
     items, shards = p.items, p.shards
     body = pipeline.body_model(job.body_model)
@@ -329,8 +345,8 @@ def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Sta
         "started_at": started,
         "finished_at": _now(),
         "wall_seconds": round(wall, 3),
-        "output": str(root.resolve()),
-        "dataset": str((root / layout.DATASET_JSON).resolve()),
+        "output": root.uri if root.remote else str(Path(root.uri).resolve()),
+        "dataset": root.display(layout.DATASET_JSON) if root.remote else str(Path(root.uri, layout.DATASET_JSON).resolve()),
         "work_dir": str(job.work_path.resolve()),
         "counts": {"total": len(items), "ok": tally.status["ok"], "failed": tally.status["failed"],
                    "from_previous_run": tally.status["from_previous_run"]},
@@ -347,14 +363,14 @@ def convert(job: Job, job_file: str | None = None, stream=None, graph: tuple[Sta
         "failures_by_reason": _group_failures(tally.failures),
         "failures": tally.failures,
     }
-    atomic.write_text(root / "job_report.json", json.dumps(report, indent=1) + "\n")
+    root.write_text("job_report.json", json.dumps(report, indent=1) + "\n")
     _write_html_report(root, stream)
     if interrupted:
         raise KeyboardInterrupt
     return report
 
 
-def _write_html_report(root: Path, stream) -> None:
+def _write_html_report(root: Root, stream) -> None:
     """``report.html`` beside ``job_report.json``; a report that cannot be written is a warning."""
     from hahoi_batch.review.report import write_report
 
@@ -398,5 +414,5 @@ def summary(report: dict) -> str:
     for g in report["failures_by_reason"]:
         lines.append(f"  failed in {g['stage']}: {g['error']} x{g['count']}: {g['example']}")
     lines.append(f"dataset: {report['output']}")
-    lines.append(f"report:  {Path(report['output']) / 'report.html'} ({Path(report['output']) / 'job_report.json'})")
+    lines.append(f"report:  {report['output']}/report.html ({report['output']}/job_report.json)")
     return "\n".join(lines)

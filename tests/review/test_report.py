@@ -94,7 +94,8 @@ def test_failure_messages_are_escaped(tmp_path):
         "failures": [{"sequence_id": "bad", "stage": "ingest", "error": "InputError", "message": "<script>alert(1)</script>"}],
         "failures_by_reason": [{"stage": "ingest", "error": "InputError", "count": 1, "example": "<script>alert(1)</script>", "sequences": ["bad"]}],
     }))
-    text = (write_report(tmp_path)).read_text()
+    write_report(tmp_path)
+    text = (tmp_path / "report.html").read_text()
     assert "<script>" not in text and "&lt;script&gt;" in text
     dom = _dom(text)
     assert dom.tables["failures-table"][1][:3] == ["ingest", "InputError", "1"]
