@@ -2,8 +2,9 @@
 and fsspec URIs -> items.
 
 Every item gets a stable ``sequence_id`` (the sidecar's ``sequence_id``, else the input's path
-relative to its corpus root with separators turned into ``--``), and the list is sorted by id, so
-shard assignment is deterministic. Problems of the corpus as a whole (a missing directory, a
+relative to its corpus root with separators turned into ``--``, see :func:`make_id`; inputs that
+differ only in extension or punctuation, ``clip.mp4`` and ``clip.mov``, each get their path's hash
+appended), and the list is sorted by id, so shard assignment is deterministic. Problems of the corpus as a whole (a missing directory, a
 manifest entry escaping the manifest's directory, two inputs with one id) raise CorpusError before
 any work starts; problems of one input (a corrupt video, a malformed sidecar) are left to the
 ingest stage, which fails only that sequence.
@@ -96,15 +97,26 @@ def _stem(name: str) -> str:
 
 
 def make_id(rel: str) -> str:
-    """'sub/dir/clip.mp4' -> 'sub--dir--clip' (a safe file name)."""
+    """'sub/dir/clip.mp4' -> 'sub--dir--clip' (a safe file name). Characters outside
+    ``[A-Za-z0-9._-]`` become ``_``; where a name held non-ASCII letters (``café.mp4``,
+    ``日本語.mp4``), 8 hex digits of the path's SHA-256 follow, so that such names stay distinct."""
+    import hashlib
+
     parts = [p for p in rel.replace("\\", "/").split("/") if p]
     parts[-1] = _stem(parts[-1])
-    ident = "--".join(SAFE_ID.sub("_", p) for p in parts).strip("._-") or "sequence"
+    ident = "--".join(SAFE_ID.sub("_", p) for p in parts).strip("._-")
+    if not all(p.isascii() for p in parts):
+        ident = f"{ident}-{_short_hash(rel)}" if ident else f"u-{_short_hash(rel)}"
+    ident = ident or "sequence"
     if len(ident) > 128:
-        import hashlib
-
         ident = ident[:111] + "-" + hashlib.sha256(ident.encode()).hexdigest()[:16]
     return ident
+
+
+def _short_hash(rel: str) -> str:
+    import hashlib
+
+    return hashlib.sha256(rel.replace("\\", "/").encode("utf-8")).hexdigest()[:8]
 
 
 def _fs(uri: str):
@@ -143,7 +155,9 @@ def _from_dir(root: str, include: list[str]) -> list[tuple[str, str]]:
     return [
         (str(p), p.relative_to(base).as_posix())
         for p in sorted(base.rglob("*"))
-        if p.is_file() and _matches(p.name, include) and not any(part.startswith(".") for part in p.relative_to(base).parts)
+        # a dangling symlink is kept: the user meant it as an input, and its record says it is missing
+        if (p.is_file() or (p.is_symlink() and not p.exists())) and _matches(p.name, include)
+        and not any(part.startswith(".") for part in p.relative_to(base).parts)
     ]
 
 
@@ -230,20 +244,29 @@ def enumerate_corpus(corpus: Corpus) -> list[CorpusItem]:
         else:
             raise CorpusError(f"corpus input {entry}: no such file or directory")
 
-    items: dict[str, CorpusItem] = {}
+    named: list[tuple[str, bool, str, str, str | None]] = []  # (id, explicit, uri, rel, sidecar)
+    derived: dict[str, set[str]] = {}
     for uri, rel in found:
         sidecar = _sidecar_for(uri, _exists)
-        sid = make_id(rel)
+        sid, explicit = make_id(rel), False
         if sidecar and not _is_remote(sidecar):
             try:  # an explicit id wins; a malformed sidecar is the ingest stage's error to report
-                explicit = json.loads(Path(sidecar).read_text(encoding="utf-8")).get("sequence_id")
-                if isinstance(explicit, str) and layout.is_sequence_id(explicit):
-                    sid = explicit
+                given = json.loads(Path(sidecar).read_text(encoding="utf-8")).get("sequence_id")
+                if isinstance(given, str) and layout.is_sequence_id(given):
+                    sid, explicit = given, True
             except (OSError, ValueError, AttributeError):
                 pass
+        named.append((sid, explicit, uri, rel, sidecar))
+        if not explicit:
+            derived.setdefault(sid, set()).add(uri)
+    items: dict[str, CorpusItem] = {}
+    for base, explicit, uri, rel, sidecar in named:
+        sid = base
+        if not explicit and len(derived[base]) > 1:  # clip.mp4 and clip.mov: each gets its path's hash
+            sid = f"{base[:119]}-{_short_hash(rel)}"
         item = CorpusItem(sid, uri, _kind(uri), sidecar)
-        if sid in items and items[sid].uri != uri:
-            raise CorpusError(f"two corpus inputs map to sequence id {sid!r}: {items[sid].uri} and {uri}; set 'sequence_id' in a sidecar")
+        if sid in items and items[sid].uri != uri:  # the same relative path under two inputs, or one explicit id twice
+            raise CorpusError(f"two corpus inputs map to sequence id {base!r}: {items[sid].uri} and {uri}; set 'sequence_id' in a sidecar")
         items[sid] = item
     if not items:
         raise CorpusError(f"corpus {corpus.inputs}: no inputs found (include patterns {corpus.include})")

@@ -1,7 +1,9 @@
 import json
+from pathlib import Path
 
 import pytest
 
+from hahoi_batch import layout
 from hahoi_batch.corpus import Corpus, CorpusError, enumerate_corpus, make_id
 
 
@@ -22,6 +24,20 @@ def test_directory_sidecars_and_ids(tmp_path):
     assert [i.sequence_id for i in items] == ["b", "explicit", "s"]
     assert items[1].sidecar.endswith("a clip.MOV.json") and items[2].kind == "synth"
     assert make_id("sub/dir/a clip.mp4") == "sub--dir--a_clip"
+
+
+def test_ids_of_unicode_names_and_of_names_differing_in_extension(tmp_path):
+    for name in ("日本語の動画.mp4", "中文视频.mp4", "café.mp4", "cafe.mp4", "clip.mp4", "clip.mov", "a b.mp4", "a_b.mp4"):
+        _touch(tmp_path / "c" / name)
+    ids = {Path(i.uri).name: i.sequence_id for i in enumerate_corpus(Corpus(inputs=[str(tmp_path / "c")]))}
+    assert len(set(ids.values())) == 8  # every input its own sequence, the job goes on
+    assert ids["cafe.mp4"] == "cafe" and ids["café.mp4"].startswith("caf-")  # non-ASCII: the path's hash
+    assert ids["日本語の動画.mp4"].startswith("u-") and ids["中文视频.mp4"].startswith("u-")
+    assert ids["clip.mp4"].startswith("clip-") and ids["clip.mov"].startswith("clip-")  # both, so neither depends on the other's order
+    assert ids["a b.mp4"].startswith("a_b-") and ids["a_b.mp4"].startswith("a_b-")
+    again = {Path(i.uri).name: i.sequence_id for i in enumerate_corpus(Corpus(inputs=[str(tmp_path / "c")]))}
+    assert again == ids
+    assert all(layout.is_sequence_id(s) for s in ids.values())
 
 
 def test_glob_and_file_uri(tmp_path):

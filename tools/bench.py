@@ -34,6 +34,7 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+REPO = Path(__file__).resolve().parents[1]
 
 
 def machine() -> dict:
@@ -948,6 +949,45 @@ def bench_plan(args) -> dict:
             "peak_rss_mb": round(rss_kb / 1024, 1), "rss_after_imports_mb": round(base_kb / 1024, 1), "make_corpus_s": round(make_s, 1)}
 
 
+def bench_bad_inputs(args) -> dict:
+    """The generated bad-input corpus (``synth.bad_inputs``) through ``jobs/bad_inputs.yaml`` in
+    one job: each case's outcome, whether it is the expected one, and the peak RSS of its stage
+    tasks; the job's wall time. ``--table`` prints the markdown table of docs/benchmarks.md."""
+    import shutil
+
+    import yaml
+
+    from hahoi_batch.synth.bad_inputs import CORPUS_DIR, outcomes, write_bad_inputs
+
+    tmp = Path(args.out or tempfile.mkdtemp(prefix="hahoi-bench-bad-"))
+    cases = write_bad_inputs(tmp)
+    job = yaml.safe_load((REPO / "jobs" / "bad_inputs.yaml").read_text())
+    job.update(corpus={"inputs": [str(tmp / CORPUS_DIR)]}, output=str(tmp / "dataset"), work_dir=str(tmp / "work"))
+    if args.no_contact:
+        job["stages"]["contact"] = {"enabled": False}
+    job_path = tmp / "job.yaml"
+    job_path.write_text(yaml.safe_dump(job, allow_unicode=True))
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "hahoi_batch.cli", "convert", str(job_path)], capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    rows = outcomes(cases, tmp / "dataset", tmp / "work") if (tmp / "dataset" / "job_report.json").is_file() else []
+    if args.table:
+        print("| case | group | expected | outcome | peak RSS [MiB] |\n|---|---|---|---|---|", file=sys.stderr)
+        for o in rows:
+            what = "converted" if o.status == "converted" else f"{o.status} in {o.stage}: {o.error}: " + o.message.split(": ", 1)[-1][:110]
+            mark = "" if o.as_expected else " **(unexpected)**"
+            print(f"| `{o.case.name}` | {o.case.group} | {o.case.expect}{(' (' + o.case.reason + ')') if o.case.reason else ''} | "
+                  f"{what.replace('|', '/')}{mark} | {o.peak_rss_mb if o.peak_rss_mb is not None else '-'} |", file=sys.stderr)
+    result = {"bench": "bad-inputs", "cases": len(cases), "returncode": r.returncode, "wall_s": round(wall, 1),
+              "converted": sum(o.status == "converted" for o in rows), "failed": sum(o.status == "failed" for o in rows),
+              "missing": sum(o.status == "missing" for o in rows), "as_expected": sum(o.as_expected for o in rows),
+              "peak_rss_mb": max((o.peak_rss_mb for o in rows if o.peak_rss_mb is not None), default=None),
+              "contact": not args.no_contact, "traceback_in_log": "Traceback" in r.stderr}
+    if not args.out:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return result
+
+
 def bench_preview(args) -> dict:
     """Previews of rendered synthetic videos (``review.preview.write_preview``): seconds per preview
     frame (three panels, MP4 + sheet + thumbnail), median over the sequences, after one untimed
@@ -1108,6 +1148,10 @@ def main() -> None:
     pl.add_argument("--entries", type=int, default=100_000)
     pl.add_argument("--shard-size", type=int, default=64)
     pl.add_argument("--files", action="store_true", help="create the entries (empty files, every 10th with a sidecar)")
+    bi = sub.add_parser("bad-inputs", help="the generated bad-input corpus in one job: outcomes per case, peak RSS, wall time")
+    bi.add_argument("--out", help="keep the corpus and the job's output here (default: a temporary directory)")
+    bi.add_argument("--no-contact", action="store_true", help="contact refinement off (as the test runs it)")
+    bi.add_argument("--table", action="store_true", help="print the markdown table of outcomes to stderr")
     pv = sub.add_parser("preview", help="seconds per preview frame (overlay, 3D, physics panels; MP4 + sheet) on rendered synthetic videos")
     pv.add_argument("--sequences", type=int, default=4)
     pv.add_argument("--frames", type=int, default=120)
@@ -1160,7 +1204,7 @@ def main() -> None:
     args = p.parse_args()
     if args.bench == "physics" and args.prepare_only and not args.problems:
         p.error("--prepare-only needs --problems FILE")
-    benches = {"bench_contract": bench_contract, "bench_runner": bench_runner, "bench_physics": bench_physics, "bench_physics-cpu": bench_physics_cpu, "bench_contact": bench_contact, "bench_preview": bench_preview, "bench_plan": bench_plan, "bench_human": bench_human, "bench_object": bench_object,
+    benches = {"bench_contract": bench_contract, "bench_runner": bench_runner, "bench_physics": bench_physics, "bench_physics-cpu": bench_physics_cpu, "bench_contact": bench_contact, "bench_preview": bench_preview, "bench_plan": bench_plan, "bench_bad-inputs": bench_bad_inputs, "bench_human": bench_human, "bench_object": bench_object,
                "bench_human-fit": bench_human_fit, "bench_object-track": bench_object_track}
     result = benches[f"bench_{args.bench}"](args)
     result["machine"] = machine()

@@ -18,6 +18,7 @@ locally and uploaded with its manifest last, to the same effect.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import hashlib
 import os
 import shutil
@@ -54,22 +55,37 @@ def _fsync_dir(path: Path) -> None:
             os.close(fd)
 
 
+class ShardExists(DatasetError):
+    """The shard is complete already (written by an earlier or a concurrent writer)."""
+
+
 class ShardWriter:
     """Writes one shard into a staging directory; :meth:`finalize` makes it visible.
 
     Sequences must be added in ascending ``sequence_id`` order (frames.parquet is sorted by it).
     """
 
-    def __init__(self, root: "str | Path | Root", index: int, body: BodyModel, scratch: str | Path | None = None):
+    def __init__(self, root: "str | Path | Root", index: int, body: BodyModel, scratch: str | Path | None = None,
+                 lock: str | Path | None = None):
         """``root``: the dataset root (a directory or an fsspec URI). A local shard is staged in
         ``shards/.staging-shard-NNNNN`` and renamed into place; a remote one is staged in a
-        temporary directory under ``scratch`` (default: the system's) and uploaded, manifest last."""
+        temporary directory under ``scratch`` (default: the system's) and uploaded, manifest last.
+        ``lock``: a file to hold an exclusive flock on while writing, so that two writers of the
+        same shard (on hosts that share the file's storage) take turns."""
         self.root = Root.of(root)
         self.name = shard_name(index)
         self.body = body
         rel = f"{layout.SHARDS_DIR}/{self.name}"
+        self._lock = None
+        if lock is not None:
+            # One writer per shard at a time: a writer orphaned by a killed driver (its embedded Ray
+            # still up) may be staging the same shard. flock dies with its process.
+            Path(lock).parent.mkdir(parents=True, exist_ok=True)
+            self._lock = open(lock, "a")
+            fcntl.flock(self._lock, fcntl.LOCK_EX)
         if layout.read_manifest(self.root.child(rel)) is not None or (not self.root.remote and self.root.exists(rel)):
-            raise DatasetError(f"{self.root.display(rel)}: shard already exists; refusing to overwrite it")
+            self._unlock()
+            raise ShardExists(f"{self.root.display(rel)}: shard already exists; refusing to overwrite it")
         if self.root.remote:
             self.dir = Path(tempfile.mkdtemp(prefix=f"{layout.STAGING_PREFIX}{self.name}-", dir=scratch))
         else:
@@ -169,6 +185,7 @@ class ShardWriter:
             final_dir = layout.shard_dir(self.root.local(), self.name)
             os.replace(self.dir, final_dir)
             _fsync_dir(final_dir.parent)
+        self._unlock()
         return ShardEntry(self.name, len(self._rows), self._frame_rows, hashlib.sha256(text.encode()).hexdigest())
 
     def _upload(self, manifest_text: str) -> None:
@@ -185,6 +202,12 @@ class ShardWriter:
         with contextlib.suppress(Exception):
             self._frames.close()
         shutil.rmtree(self.dir, ignore_errors=True)
+        self._unlock()
+
+    def _unlock(self) -> None:
+        if self._lock is not None:
+            self._lock.close()  # releases the flock
+            self._lock = None
 
 
 def _write_mesh(path: Path, mesh: ObjectMesh) -> None:

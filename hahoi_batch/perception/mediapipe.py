@@ -215,6 +215,18 @@ class _Image:
         """The letterbox ROI: the whole frame centred in a square (zero border)."""
         return Roi((self.width - 1) / 2.0, (self.height - 1) / 2.0, float(max(self.width, self.height)), 0.0)
 
+    def square_tiles(self, min_aspect: float = 1.5) -> list[Roi]:
+        """Square ROIs of side min(W, H) along the long side, overlapping by half or more; none
+        for a frame closer to square than ``min_aspect``."""
+        short, long = min(self.width, self.height), max(self.width, self.height)
+        if long < min_aspect * short:
+            return []
+        count = math.ceil((long - short) / (0.5 * short)) + 1
+        centres = np.linspace(short / 2.0, long - short / 2.0, count) - 0.5
+        mid = (short - 1) / 2.0
+        return [Roi(float(c), mid, float(short), 0.0) if self.width >= self.height else Roi(mid, float(c), float(short), 0.0)
+                for c in centres]
+
     def crop(self, roi: Roi, n: int, replicate: bool = False) -> np.ndarray:
         """(n, n, 3) float32 crop with values 0..255 (bilinear). Outside the frame: black, or the
         nearest edge pixel with ``replicate`` (MediaPipe's default border for landmark crops;
@@ -588,8 +600,17 @@ class MediaPipeKeypoints:
         """Run the pose detector on the whole (letterboxed) frame: the body ROI of the best
         detection, or None."""
         img = image if isinstance(image, _Image) else _Image(image)
+        found = self._detect_pose_in(img, img.whole())
+        if found is None:
+            # Letterboxed, a wide frame (two people side by side, 21:9) shrinks each person below
+            # what the detector finds: look again in square tiles of the frame's height (or width).
+            tiles = [f for f in (self._detect_pose_in(img, t) for t in img.square_tiles()) if f is not None]
+            found = max(tiles, key=lambda f: f[1]) if tiles else None
+        return None if found is None else found[0]
+
+    def _detect_pose_in(self, img: _Image, region: Roi) -> tuple[Roi, float] | None:
+        """(body ROI, score) of the best pose detection in ``region`` of ``img``, or None."""
         n = self.POSE_DETECTION_SIZE
-        region = img.whole()
         raw, logits = self._pose_detector(img.crop(region, n) / 127.5 - 1.0)
         dets = decode_detections(raw, logits, self._pose_anchors, n, 4, self.min_detection_confidence)
         if not len(dets):
@@ -597,7 +618,7 @@ class MediaPipeKeypoints:
         dets = weighted_nms(dets, 0.3, max_detections=1)
         kps = region.to_image(dets.keypoints[0] * n, n)
         roi = _alignment_roi(kps[0], kps[1], 1.25)
-        return roi if roi.size >= 8 else None
+        return (roi, float(dets.scores[0])) if roi.size >= 8 else None
 
     def _pose_landmarks(self, img: _Image, roi: Roi) -> _Pose:
         n = self.POSE_LANDMARK_SIZE

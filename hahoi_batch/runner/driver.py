@@ -25,7 +25,7 @@ from pathlib import Path
 from hahoi_batch import __version__, atomic, layout
 from hahoi_batch.config import Job
 from hahoi_batch.corpus import CorpusItem, enumerate_corpus
-from hahoi_batch.export.shard import DatasetWriter, ShardWriter
+from hahoi_batch.export.shard import DatasetWriter, ShardExists, ShardWriter
 from hahoi_batch.runner import pipeline
 from hahoi_batch.runner.progress import Progress
 from hahoi_batch.runner.record import SequenceRecord
@@ -52,7 +52,14 @@ def write_shard(job: Job, index: int, records: list[SequenceRecord]) -> dict:
     if existing is not None and list(existing.sequence_ids) == ids:
         return {"index": index, "sequences": len(ids), "frames": existing.rows.frames, "reused": True}
     t0 = time.perf_counter()
-    writer = ShardWriter(root, index, body, scratch=_scratch(job) if root.remote else None)
+    try:
+        writer = ShardWriter(root, index, body, scratch=_scratch(job) if root.remote else None,
+                             lock=job.work_path / "locks" / f"{layout.shard_name(index)}.lock")
+    except ShardExists:  # written meanwhile by a writer of an earlier, killed run
+        existing = layout.read_manifest(layout.shard_root(root, layout.shard_name(index)))
+        if existing is None or list(existing.sequence_ids) != ids:
+            raise
+        return {"index": index, "sequences": len(ids), "frames": existing.rows.frames, "reused": True}
     try:
         for k, r in enumerate(sorted(records, key=lambda r: r.sequence_id)):
             writer.add(pipeline.load_final(r, job))
@@ -154,6 +161,8 @@ class _Tally:
             s["cached" if run.cached else "executed"] += 1
             s["seconds"] += run.seconds
             s["attempts"] += run.attempts
+            if run.peak_rss_mb is not None:
+                s["peak_rss_mb"] = max(s.get("peak_rss_mb", 0.0), run.peak_rss_mb)
 
 
 @dataclasses.dataclass
@@ -400,7 +409,8 @@ def summary(report: dict) -> str:
         f"frames: {report['frames']} ({report['frames_per_second']} frames/s)",
     ]
     for name, s in report["stages"].items():
-        lines.append(f"  stage {name:<10} executed {s['executed']:>5}  cached {s['cached']:>5}  {s['seconds']:9.2f} s")
+        peak = f"  peak {s['peak_rss_mb']:.0f} MiB" if s.get("peak_rss_mb") else ""
+        lines.append(f"  stage {name:<10} executed {s['executed']:>5}  cached {s['cached']:>5}  {s['seconds']:9.2f} s{peak}")
     sh = report["shards"]
     lines.append(f"shards: {sh['written']} written, {sh['skipped']} already complete"
                  + (f", {len(sh['failed'])} NOT written" if sh.get("failed") else ""))

@@ -13,6 +13,7 @@ Error classes: ``InputError`` (the input is unusable) and its subclasses ``Unsup
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
@@ -246,6 +247,36 @@ def _compute(stage: Stage, job: Job, store: Store, group: list[tuple[SequenceRec
         return
     for run in runs:
         run.node, run.gpus = node, gpus
+    _reset_peak_rss()
+    try:
+        _attempts(stage, job, store, group, inputs, runs, ids)
+    finally:
+        peak = _peak_rss_mb()
+        for run in runs:
+            run.peak_rss_mb = peak
+
+
+def _reset_peak_rss() -> None:
+    """Start a new peak-RSS window for this process (Linux: ``clear_refs`` 5 resets VmHWM)."""
+    with contextlib.suppress(OSError):
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+
+
+def _peak_rss_mb() -> float | None:
+    """This process's peak resident memory [MiB] since :func:`_reset_peak_rss` (VmHWM)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return round(int(line.split()[1]) / 1024, 1)
+    except (OSError, ValueError):
+        pass
+    return None
+
+
+def _attempts(stage: Stage, job: Job, store: Store, group, inputs, runs, ids) -> None:
+    """Run the stage up to ``retries.max_attempts`` times; store and accept, or fail, the group."""
     for attempt in range(1, job.retries.max_attempts + 1):
         t0 = time.perf_counter()
         error, tb = None, None

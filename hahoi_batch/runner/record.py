@@ -19,7 +19,8 @@ class StageRun:
     """One stage's run for one sequence: taken from the store (``cached``) or computed in
     ``attempts`` tries taking ``seconds``; ``batch``: sequences in its task (batched stages);
     ``node``: the Ray node that computed it and ``gpus``: the GPU ids Ray gave that task (None
-    outside Ray)."""
+    outside Ray); ``peak_rss_mb``: the peak resident memory [MiB] of the process while it computed
+    the stage (Linux; None elsewhere or when cached)."""
 
     cached: bool = False
     seconds: float = 0.0
@@ -27,6 +28,7 @@ class StageRun:
     batch: int | None = None
     node: str | None = None
     gpus: list[str] | None = None
+    peak_rss_mb: float | None = None
 
 
 @dataclass

@@ -108,7 +108,13 @@ def ingest(sequence_id: str, uri: str, local_path: str, kind: str, source_sha256
         sidecar = read_sidecar(sp)
         obj = sidecar.get("object", {})
         if "template" in obj:
-            template = load_template(Path(obj["template"]), obj.get("template_unit", "m"), obj.get("category", "object"))
+            tpl = Path(obj["template"])
+            if not tpl.is_file():
+                raise InputError(f"{sp}: object.template {tpl.name!r}: no such file ({tpl})")
+            try:
+                template = load_template(tpl, obj.get("template_unit", "m"), obj.get("category", "object"))
+            except InputError as e:
+                raise InputError(f"{sp}: object.template: {e}") from None
     if kind == "synth":
         spec = _read_json(path, "synthetic spec")
         errors = schema.json_errors("synth", spec)
@@ -118,9 +124,30 @@ def ingest(sequence_id: str, uri: str, local_path: str, kind: str, source_sha256
             raise InputError(f"{path}: {spec['frames']} frames exceed max_frames={config.max_frames}")
         return Ingested(sequence_id, uri, str(path), kind, source_sha256, sidecar, None, spec, template)
     info = probe(path, max_frames=config.max_frames, max_pixels=config.max_pixels)
+    if info.frame_count < config.min_frames:
+        raise InputError(f"{path}: {info.frame_count} frame(s); a demonstration needs at least min_frames={config.min_frames}")
+    if min(info.width, info.height) < config.min_side:
+        raise InputError(f"{path}: frame size {info.width}x{info.height} is too small (the shorter side must be at least "
+                         f"min_side={config.min_side} px to find a body)")
+    if sidecar_path:
+        _check_prompt(Path(sidecar_path), sidecar.get("prompt"), info.width, info.height, info.frame_count)
     meta = VideoMeta(info.width, info.height, info.fps, info.frame_count, info.rotation,
                      np.asarray(info.times, np.float64), info.variable_rate, info.codec)
     return Ingested(sequence_id, uri, str(path), kind, source_sha256, sidecar, meta, None, template)
+
+
+def _check_prompt(sidecar: Path, prompt: dict | None, width: int, height: int, frames: int) -> None:
+    """A sidecar's object prompt must lie on the video (a frame of the clip, a box or point on
+    the upright image). Checked here, where the video's size is known, so that a bad prompt fails
+    at once, naming the sidecar, instead of in the object stage."""
+    from hahoi_batch.perception.object_masks import validate_prompt
+
+    if not prompt:
+        return
+    try:
+        validate_prompt(prompt, width, height, frames)
+    except ValueError as e:
+        raise InputError(f"{sidecar}: {e}") from None
 
 
 def _run(inp) -> Ingested:

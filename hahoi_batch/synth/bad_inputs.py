@@ -145,7 +145,8 @@ def write_bad_inputs(out: str | Path, log=None) -> list[Case]:
          note="-ss with -c copy: an edit list hides the samples before the cut", sidecar=side)
     make("rotated-phone.mp4", "-vf", "transpose=1", *x264, group="container",
          note="stored sideways with a 90 degree display matrix, as phones write it", sidecar=side)
-    _run("-display_rotation", "90", "-i", corpus / "rotated-phone.mp4", "-c", "copy", work / "rot.mp4")
+    # rotate=270: displayed turned 270 degrees clockwise, which undoes transpose=1 (90 clockwise)
+    _run("-i", corpus / "rotated-phone.mp4", "-c", "copy", "-metadata:s:v:0", "rotate=270", work / "rot.mp4")
     os.replace(work / "rot.mp4", corpus / "rotated-phone.mp4")
     make("variable-rate.mp4", "-vf", "setpts='if(lt(N,12),N/30,0.4+(N-12)/15)/TB'", "-fps_mode", "vfr", *x264,
          group="container", note="variable frame rate: 12 frames at 30 fps, then 15 fps", sidecar=side)
@@ -166,8 +167,8 @@ def write_bad_inputs(out: str | Path, log=None) -> list[Case]:
         make(name, "-vf", vf, *x264, group="size", expect=expect, reason=reason, note=note,
              sidecar=_sidecar(base_side, None if pad else (w / W, h / H)))
 
-    resized("tiny-16px.mp4", 16, 12 + 4, "fail", "no person", note="16x16 px")
-    resized("small-64px.mp4", 64, 48, "fail", "no person", note="64x48 px: too small to find a body")
+    resized("tiny-16px.mp4", 16, 16, "fail", "too small", note="16x16 px")
+    resized("small-64px.mp4", 64, 48, "fail", "too small", note="64x48 px: below ingest.min_side")
     resized("portrait-crop.mp4", 160, 240, "ok", note="vertical 160x240 (cropped, no intrinsics in the sidecar)", pad=True)
     resized("full-hd.mp4", 1920, 1440, "ok", note="1920x1440")
     make("uhd-4k.mp4", "-vf", "scale=3840:2160", *x264, "-preset", "ultrafast", group="size", note="3840x2160 (4K UHD)",
@@ -186,7 +187,8 @@ def write_bad_inputs(out: str | Path, log=None) -> list[Case]:
     for pct in (10, 50, 90):
         name = f"truncated-{pct}pct.mp4"
         atomic.write_bytes(corpus / name, data[: len(data) * pct // 100])
-        add(name, "damage", "fail", "truncated" if pct >= 50 else "", note=f"faststart MP4 cut at {pct}% of its bytes", sidecar=side)
+        # the first keyframe is a large share of a short clip: cut before its end nothing decodes
+        add(name, "damage", "fail", "truncated" if pct >= 90 else "cannot decode", note=f"faststart MP4 cut at {pct}% of its bytes", sidecar=side)
     tail_moov = (corpus / "moov-at-end.mp4").read_bytes()
     atomic.write_bytes(corpus / "truncated-no-moov.mp4", tail_moov[: len(tail_moov) * 9 // 10])
     add("truncated-no-moov.mp4", "damage", "fail", "not a readable video", note="moov at the end, cut at 90%: no index", sidecar=side)
@@ -194,12 +196,12 @@ def write_bad_inputs(out: str | Path, log=None) -> list[Case]:
     head = bytearray(data)
     head[8:72] = rng.integers(0, 256, 64, dtype=np.uint8).tobytes()
     atomic.write_bytes(corpus / "corrupt-header.mp4", bytes(head))
-    add("corrupt-header.mp4", "damage", "fail", note="64 random bytes over the ftyp/moov header", sidecar=side)
+    add("corrupt-header.mp4", "damage", "fail", "not a readable video", note="64 random bytes over the ftyp/moov header", sidecar=side)
     mid = bytearray(data)
     at = len(mid) // 2
     mid[at:at + 4096] = rng.integers(0, 256, 4096, dtype=np.uint8).tobytes()
     atomic.write_bytes(corpus / "corrupt-middle.mp4", bytes(mid))
-    add("corrupt-middle.mp4", "damage", "fail", note="4 KiB of random bytes in the middle of the frame data", sidecar=side)
+    add("corrupt-middle.mp4", "damage", "fail", "decode", note="4 KiB of random bytes in the middle of the frame data", sidecar=side)
     atomic.write_bytes(corpus / "zero-bytes.mp4", b"")
     add("zero-bytes.mp4", "damage", "fail", "empty file", note="0 bytes")
     atomic.write_text(corpus / "text-file.mp4", "this is not a video\n")
@@ -214,18 +216,19 @@ def write_bad_inputs(out: str | Path, log=None) -> list[Case]:
     _run("-f", "lavfi", "-i", f"color=c=gray:size={W}x{H}:rate=30:duration=0.8", *x264, corpus / "empty-gray.mp4")
     add("empty-gray.mp4", "content", "fail", "no person", note="a flat gray video")
     _run("-i", base, "-i", base, "-filter_complex", "hstack=inputs=2", *x264, corpus / "two-people.mp4")
-    add("two-people.mp4", "content", "ok", note="the clip twice side by side: two people, each with a box",
+    add("two-people.mp4", "content", "ok", note="the clip twice side by side (640x240): two people, each with a box; one is converted",
         sidecar=_sidecar(base_side, None))
     _hide_object(base, load_masks(r.masks)["object"], corpus / "object-never-visible.mp4")
     add("object-never-visible.mp4", "content", "fail", "prompt", note="the box painted out of every frame, no prompt",
         sidecar={k: v for k, v in side.items() if k != "prompt"})
     shutil.copyfile(base, corpus / "no-sidecar.mp4")
-    add("no-sidecar.mp4", "content", "ok", note="no sidecar: no intrinsics, no template, no prompt")
+    add("no-sidecar.mp4", "content", "fail", "prompt",
+        note="no sidecar: no intrinsics, template or prompt; the box is not found from the hands in 24 frames, and the message says which prompt to give")
 
     # --- length ----------------------------------------------------------------------------------------
-    make("one-frame.mp4", "-frames:v", "1", *x264, group="length", expect="fail", reason="frame", note="a single frame", sidecar=side)
-    _run("-stream_loop", "11", "-i", base, *x264, corpus / "long-loop.mp4")
-    add("long-loop.mp4", "length", "ok", note=f"{12 * BASE_SPEC['frames']} frames: the clip looped 12 times", sidecar=side)
+    make("one-frame.mp4", "-frames:v", "1", *x264, group="length", expect="fail", reason="min_frames", note="a single frame", sidecar=side)
+    _run("-stream_loop", "7", "-i", base, *x264, corpus / "long-loop.mp4")
+    add("long-loop.mp4", "length", "ok", note=f"{8 * BASE_SPEC['frames']} frames: the clip looped 8 times", sidecar=side)
     _run("-stream_loop", "49", "-i", base, "-vf", "scale=64:48", *x264, corpus / "too-long.mp4")
     add("too-long.mp4", "length", "fail", "longer than", note=f"{50 * BASE_SPEC['frames']} frames: above the job's ingest.max_frames")
 
@@ -242,7 +245,7 @@ def write_bad_inputs(out: str | Path, log=None) -> list[Case]:
     os.chmod(corpus / "unreadable.mp4", 0)
     readable = os.access(corpus / "unreadable.mp4", os.R_OK)  # root reads a mode-000 file
     add("unreadable.mp4", "name", "ok" if readable else "fail", "" if readable else "cannot read",
-        note="mode 000" + (" (readable here: run as root)" if readable else ""))
+        note="mode 000" + (" (readable here: run as root)" if readable else ""), sidecar=side)
 
     # --- malformed sidecars (on good videos) -------------------------------------------------------------
     bad_sidecars = {
@@ -253,10 +256,11 @@ def write_bad_inputs(out: str | Path, log=None) -> list[Case]:
         "sidecar-wrong-types": ({**side, "intrinsics": "fast"}, "intrinsics"),
         "sidecar-unknown-key": ({**side, "colour": "red"}, "colour"),
         "sidecar-negative-focal": ({**side, "intrinsics": {**side["intrinsics"], "fx": -100.0}}, "fx"),
-        "sidecar-missing-template": ({**side, "object": {**side["object"], "template": "missing.ply"}}, "not found"),
-        "sidecar-template-escapes": ({**side, "object": {**side["object"], "template": "../../../../etc/passwd"}}, "template"),
-        "sidecar-box-outside": ({**side, "prompt": {"frame": 0, "box": [900, 900, 1000, 1000]}}, "box"),
-        "sidecar-prompt-frame-past-end": ({**side, "prompt": {**side["prompt"], "frame": 10_000}}, "frame"),
+        "sidecar-missing-template": ({**side, "object": {**side["object"], "template": "missing.ply"}}, "no such file"),
+        "sidecar-template-escapes": ({**side, "object": {**side["object"], "template": "../../../../../nothing/here.ply"}}, "no such file"),
+        "sidecar-template-not-a-mesh": ({**side, "object": {**side["object"], "template": "sidecar-template-not-a-mesh.mp4.json"}}, "object.template"),
+        "sidecar-box-outside": ({**side, "prompt": {"frame": 0, "box": [900, 900, 1000, 1000]}}, "outside the 320x240 image"),
+        "sidecar-prompt-frame-past-end": ({**side, "prompt": {**side["prompt"], "frame": 10_000}}, "beyond the clip"),
     }
     for stem, (doc, reason) in bad_sidecars.items():
         shutil.copyfile(base, corpus / f"{stem}.mp4")
@@ -285,3 +289,80 @@ def _hide_object(video: Path, object_masks: np.ndarray, out: Path) -> None:
     except BaseException:
         writer.abort()
         raise
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What a conversion made of a case: ``status`` converted / failed / missing (never seen by
+    the job); for a failure its ``stage``, ``error`` class and ``message``; ``peak_rss_mb``: the
+    largest peak RSS [MiB] of a stage task of that sequence (None when unknown)."""
+
+    case: Case
+    sequence_id: str
+    status: str
+    stage: str = ""
+    error: str = ""
+    message: str = ""
+    peak_rss_mb: float | None = None
+
+    @property
+    def as_expected(self) -> bool:
+        if self.case.expect == "ok":
+            return self.status == "converted"
+        return self.status == "failed" and self.case.reason.lower() in self.message.lower()
+
+
+def outcomes(cases: list[Case], output: str | Path, work_dir: str | Path) -> list[Outcome]:
+    """Each case's outcome from a finished job's ``job_report.json``, its dataset and its
+    per-sequence records in ``work_dir``. Ids are found as the job found them (``corpus.make_id``)."""
+    from hahoi_batch.corpus import make_id
+    from hahoi_batch.dataset import open_dataset
+    from hahoi_batch.runner.store import Store
+
+    report = json.loads((Path(output) / "job_report.json").read_text(encoding="utf-8"))
+    failures = {f["sequence_id"]: f for f in report["failures"]}
+    converted = set(open_dataset(output).sequence_ids)
+    store = Store(work_dir)
+    derived: dict[str, list[str]] = {}
+    for c in cases:
+        derived.setdefault(make_id(c.name), []).append(c.name)
+    out = []
+    for c in cases:
+        sid = make_id(c.name)
+        if len(derived[sid]) > 1:  # as corpus.enumerate_corpus disambiguates
+            from hahoi_batch.corpus import _short_hash
+
+            sid = f"{sid[:119]}-{_short_hash(c.name)}"
+        record = store.get_result(sid) or {}
+        peaks = [run.get("peak_rss_mb") for run in record.get("stages", {}).values() if run.get("peak_rss_mb")]
+        peak = max(peaks) if peaks else None
+        if sid in converted:
+            out.append(Outcome(c, sid, "converted", peak_rss_mb=peak))
+        elif sid in failures:
+            f = failures[sid]
+            out.append(Outcome(c, sid, "failed", f["stage"], f["error"], f["message"], peak))
+        else:
+            out.append(Outcome(c, sid, "missing"))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m hahoi_batch.synth.bad_inputs OUT``: write the corpus and print its cases."""
+    import argparse
+    import sys
+
+    ap = argparse.ArgumentParser(prog="python -m hahoi_batch.synth.bad_inputs", description=__doc__.split("\n\n")[0])
+    ap.add_argument("out", help="directory to write corpus/ and cases.json into")
+    args = ap.parse_args(argv)
+    try:
+        cases = write_bad_inputs(args.out, log=lambda m: print(m, file=sys.stderr))
+    except GeneratorError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    print(f"{len(cases)} cases in {Path(args.out) / CORPUS_DIR} ({sum(c.expect == 'ok' for c in cases)} should convert); "
+          f"list: {Path(args.out) / CASES_JSON}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -56,7 +57,7 @@ def test_convert_with_faults_and_resume(tmp_path):
     assert set(reasons) == {"zero", "text", "corrupt", "nomesh", "badside", "badspec"}
     assert (
         "empty file" in reasons["zero"]["message"]
-        and "object template not found" in reasons["nomesh"]["message"]
+        and "object.template 'missing.obj': no such file" in reasons["nomesh"]["message"]
     )
     assert validate(job.output).ok
     ds = open_dataset(job.output)
@@ -115,6 +116,103 @@ def test_sigkill_mid_job_then_resume_is_identical(tmp_path):
     assert report["shards"]["written"] == shards - before
     assert synth["cached"] >= stored - 2 * before  # none of the surviving outputs was recomputed
 
+
+
+def _children() -> dict[int, list[int]]:
+    kids: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            ppid = int(stat.rsplit(")", 1)[1].split()[1])
+            kids.setdefault(ppid, []).append(int(entry.name))
+    return kids
+
+
+def _descendants(pid: int) -> list[int]:
+    kids, out, todo = _children(), [], [pid]
+    while todo:
+        for c in kids.get(todo.pop(), []):
+            out.append(c)
+            todo.append(c)
+    return out
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return (Path("/proc") / str(pid) / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="ignore")
+    except OSError:
+        return ""
+
+
+@pytest.mark.slow
+def test_ten_kills_of_driver_and_workers_then_resume_is_byte_identical(tmp_path):
+    """SIGKILL at 10 points, chosen by progress with a fixed seed: five of a Ray worker (the job
+    goes on: Ray re-runs the task) and five of the driver alone, its embedded Ray left up, each
+    followed at once by a re-run on the same output. The final dataset is byte-identical to an
+    uninterrupted run."""
+    import random
+
+    n = 12
+    corpus = make_corpus(tmp_path, n=n, frames=30)
+    job_path, job = make_job(tmp_path, corpus, shard_size=2, previews={"enabled": False})
+    ref_out = tmp_path / "reference"
+    r = _cli("convert", str(job_path), "--output", str(ref_out), "--no-validate")
+    assert r.returncode == 0, r.stderr
+    reference = _manifest_hashes(ref_out)
+
+    out, work = Path(job.output), job.work_path
+    rng = random.Random(7)
+    kinds = ["worker", "driver"] * 5
+    rng.shuffle(kinds)
+
+    def progress() -> int:  # stage outputs stored + shards complete
+        stored = sum(1 for _ in work.rglob("*.npz")) if work.is_dir() else 0
+        return stored + (sum(1 for _ in (out / "shards").glob("shard-*")) if (out / "shards").is_dir() else 0)
+
+    def start():
+        return subprocess.Popen([sys.executable, "-m", "hahoi_batch.cli", "convert", str(job_path), "--no-validate"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+
+    orphans: set[int] = set()
+    proc, done = None, []
+    try:
+        for kind in kinds:
+            if proc is None or proc.poll() is not None:
+                proc = start()
+            target, deadline = progress() + rng.randint(1, 3), time.time() + 120
+            while progress() < target and proc.poll() is None and time.time() < deadline:
+                time.sleep(0.02)
+            if proc.poll() is not None:
+                break  # finished before this kill point: the remaining points are not reached
+            if kind == "driver":
+                orphans.update(_descendants(proc.pid))  # its embedded Ray, still up
+                os.kill(proc.pid, signal.SIGKILL)
+                proc.wait()
+                done.append(kind)
+            else:
+                workers = [p for p in _descendants(proc.pid) if _cmdline(p).startswith("ray::")]
+                if workers:
+                    os.kill(rng.choice(workers), signal.SIGKILL)
+                    done.append(kind)
+        assert len(done) >= 8, f"only {len(done)} of 10 kill points were reached ({done})"
+        assert done.count("driver") >= 4
+        if proc.poll() is None:
+            proc.wait(timeout=600)
+        r = _cli("convert", str(job_path))  # the last re-run, to the end
+        assert r.returncode == 0, r.stdout + r.stderr
+    finally:
+        if proc is not None and proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        for pid in orphans:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.kill(pid, signal.SIGKILL)
+    assert _manifest_hashes(out) == reference
+    assert validate(out).ok
+    assert open_dataset(out).sequence_ids == [f"s{i:03d}" for i in range(n)]
+    assert not list((out / "shards").glob(".staging-*"))
 
 
 @pytest.mark.slow

@@ -30,7 +30,7 @@ def test_failures_have_clear_reasons(job_and_items):
         "zero": ("ingest", "InputError", "empty file (0 bytes)"),
         "text": ("ingest", "InputError", "not a readable video file"),
         "corrupt": ("ingest", "InputError", "not a readable video file"),
-        "nomesh": ("ingest", "InputError", "object template not found"),
+        "nomesh": ("ingest", "InputError", "object.template 'missing.obj': no such file"),
         "badside": ("ingest", "InputError", "malformed sidecar: not valid JSON"),
         "badspec": ("ingest", "InputError", "malformed synthetic spec"),
     }
