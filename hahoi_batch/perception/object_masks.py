@@ -694,21 +694,21 @@ class ObjectSegmenter:
         hands_s = None if _no_hands(hand_pts) else np.asarray(hand_pts, np.float64).reshape(-1, 2) * s
         cand = None if hands_s is None else self._co_moving(small, occ_s, hands_s, size)
         self._history.append((small, occ_s, hands_s))
-        if cand is None:
-            self._candidates.clear()
-            return None
-        self._candidates.append((cand, np.nanmean(hands_s, axis=0)))
-        while len(self._candidates) > c.confirm_frames:
+        # the last confirm_window frames' candidates (None where a frame had none): a texture-poor
+        # object shows motion evidence in most frames of a lift or push, not in every one
+        self._candidates.append(None if cand is None else (cand, np.nanmean(hands_s, axis=0)))
+        while len(self._candidates) > max(c.confirm_window, c.confirm_frames):
             self._candidates.popleft()
-        if len(self._candidates) < c.confirm_frames:
+        seen = [x for x in self._candidates if x is not None]
+        if cand is None or len(seen) < c.confirm_frames:
             return None
-        areas = np.array([np.count_nonzero(m) for m, _ in self._candidates])
-        if areas.min() < 0.5 * areas.max():
+        areas = np.array([np.count_nonzero(m) for m, _ in seen])
+        if areas.min() < c.steady_area * areas.max():
             return None
         # each frame sees the parts whose texture its motion reveals: unite them, moved as the hands
-        here = self._candidates[-1][1]
+        here = seen[-1][1]
         cand = np.zeros_like(cand)
-        for m, h in self._candidates:
+        for m, h in seen:
             d = here - h
             cand |= _warp(m, np.float64([[1, 0, d[0]], [0, 1, d[1]]]))
         full = cv2.resize(cand.view(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST) > 0 if s < 1 else cand

@@ -155,8 +155,8 @@ def test_ten_kills_of_driver_and_workers_then_resume_is_byte_identical(tmp_path)
     uninterrupted run."""
     import random
 
-    n = 12
-    corpus = make_corpus(tmp_path, n=n, frames=30)
+    n = 24
+    corpus = make_corpus(tmp_path, n=n, frames=60)
     job_path, job = make_job(tmp_path, corpus, shard_size=2, previews={"enabled": False})
     ref_out = tmp_path / "reference"
     r = _cli("convert", str(job_path), "--output", str(ref_out), "--no-validate")
@@ -182,7 +182,7 @@ def test_ten_kills_of_driver_and_workers_then_resume_is_byte_identical(tmp_path)
         for kind in kinds:
             if proc is None or proc.poll() is not None:
                 proc = start()
-            target, deadline = progress() + rng.randint(1, 3), time.time() + 120
+            target, deadline = progress() + rng.randint(1, 2), time.time() + 120
             while progress() < target and proc.poll() is None and time.time() < deadline:
                 time.sleep(0.02)
             if proc.poll() is not None:
@@ -193,7 +193,9 @@ def test_ten_kills_of_driver_and_workers_then_resume_is_byte_identical(tmp_path)
                 proc.wait()
                 done.append(kind)
             else:
-                workers = [p for p in _descendants(proc.pid) if _cmdline(p).startswith("ray::")]
+                # task workers (ray::IDLE, ray::step...), not Ray's agents: those share the node's fate
+                workers = [p for p in _descendants(proc.pid)
+                           if _cmdline(p).startswith("ray::") and not _cmdline(p).split()[0].endswith("Agent")]
                 if workers:
                     os.kill(rng.choice(workers), signal.SIGKILL)
                     done.append(kind)
