@@ -288,8 +288,13 @@ class ObjectSegmenter:
     fills them by tracking backwards).
     """
 
-    def __init__(self, config: ObjectMaskConfig | None = None, prompt: dict | None = None, frames: int | None = None):
+    def __init__(self, config: ObjectMaskConfig | None = None, prompt: dict | None = None, frames: int | None = None,
+                 static_camera: bool = False):
+        """``static_camera``: the camera does not move (the human stage found no rotation), so
+        detection compares frames directly instead of through a fitted homography, which a large
+        textured object moving with the hands (a pushed box) would capture."""
         self.config = config or ObjectMaskConfig()
+        self.static_camera = static_camera
         self._raw_prompt = prompt
         self._frames = frames
         self.prompt: Prompt | None = None
@@ -693,6 +698,8 @@ class ObjectSegmenter:
         occ_s = cv2.resize(occ.view(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
         hands_s = None if _no_hands(hand_pts) else np.asarray(hand_pts, np.float64).reshape(-1, 2) * s
         cand = None if hands_s is None else self._co_moving(small, occ_s, hands_s, size)
+        if cand is not None and not cand.any():
+            cand = None
         self._history.append((small, occ_s, hands_s))
         # the last confirm_window frames' candidates (None where a frame had none): a texture-poor
         # object shows motion evidence in most frames of a lift or push, not in every one
@@ -732,7 +739,7 @@ class ObjectSegmenter:
             return None
         g0, o0, h0 = ref
         hgt, wid = img.shape[:2]
-        Hm = _homography(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), cv2.cvtColor(g0, cv2.COLOR_RGB2GRAY), occ_s | o0)
+        Hm = np.eye(3) if self.static_camera else _homography(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), cv2.cvtColor(g0, cv2.COLOR_RGB2GRAY), occ_s | o0)
         cur = img.astype(np.float32)
         blur = (5, 5)
         still = cv2.warpPerspective(g0, Hm, (wid, hgt), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,

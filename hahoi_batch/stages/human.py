@@ -59,6 +59,38 @@ class HumanResult:
     stance: np.ndarray
     qc: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+    person_masks: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0), np.uint8))
+    """(T, h, ceil(w / 8)) uint8: the detector's visible-person mask of each frame, long side
+    ``PERSON_MASK_SIDE`` px, bit-packed along x (``np.packbits``); empty where the stage kept none
+    (precomputed keypoints or body). Unlike the fitted body's silhouette, it leaves out what covers
+    the person: a pushed chair in front of the legs."""
+    person_mask_width: int = 0
+    """w of ``person_masks`` [px]."""
+
+    def person_mask(self, t: int, width: int, height: int) -> np.ndarray | None:
+        """Frame t's visible-person mask at (height, width) [px] as bool, or None when not kept."""
+        if len(self.person_masks) <= t or not self.person_mask_width:
+            return None
+        import cv2
+
+        small = np.unpackbits(self.person_masks[t], axis=-1, count=self.person_mask_width)
+        return cv2.resize(small, (width, height), interpolation=cv2.INTER_LINEAR) > 0
+
+
+PERSON_MASK_SIDE = 96
+"""Long side [px] of the visible-person masks a HumanResult keeps (about 700 bytes per frame)."""
+
+
+def _small_person_mask(mask: np.ndarray | None, width: int, height: int) -> np.ndarray:
+    """A detector mask (H, W) (probabilities, or None) -> (h, ceil(w / 8)) packed bits."""
+    import cv2
+
+    s = PERSON_MASK_SIDE / max(width, height)
+    w, h = max(1, round(width * s)), max(1, round(height * s))
+    if mask is None:
+        return np.zeros((h, (w + 7) // 8), np.uint8)
+    small = cv2.resize(np.asarray(mask, np.float32), (w, h), interpolation=cv2.INTER_AREA) > 0.5
+    return np.packbits(small, axis=-1)
 
 
 def human_qc(body_model, body: BodyTrack, fit: HumanFit, frame: WorldFrame, fps: float, height: int) -> dict:
@@ -183,6 +215,8 @@ def reconstruct_human(video_path, body_model, config: HumanConfig | None = None,
 
         hands = load_hamer_hands(hands_file, info.frame_count, info.width, info.height)
     t0 = time.perf_counter()
+    person_masks: list[np.ndarray] = []
+    mask_width = 0
     if keypoints_file is not None:
         kp = load_coco_wholebody(keypoints_file, info.frame_count, info.width, info.height, info.times)
         if motion is not None:
@@ -197,7 +231,9 @@ def reconstruct_human(video_path, body_model, config: HumanConfig | None = None,
             fk = det.process(rgb)
             if motion is not None:
                 motion.update(rgb, fk.mask)
-            fk.mask = None  # masks are only needed here; keeping them costs H x W bytes per frame
+            person_masks.append(_small_person_mask(fk.mask, rgb.shape[1], rgb.shape[0]))
+            mask_width = max(1, round(rgb.shape[1] * PERSON_MASK_SIDE / max(rgb.shape[:2])))
+            fk.mask = None  # full-size masks cost H x W bytes per frame: only the small copy is kept
             frames.append(fk)
         if not frames:
             raise InputError(f"{video_path}: no frames decoded")
@@ -228,10 +264,12 @@ def reconstruct_human(video_path, body_model, config: HumanConfig | None = None,
     qc = human_qc(body_model, body, fit, frame, fps, kp.height)
     qc["camera_rotation_max_deg"] = turned  # as tracked (the fit used it only above static_below_deg)
     qc["camera_moving"] = bool(turned > config.camera_motion.static_below_deg)
+    kept = np.stack(person_masks[:T]) if len(person_masks) >= T else np.zeros((0, 0, 0), np.uint8)
     return HumanResult(
         body=body, camera=camera, times=times, observed=fit.observed, stance=frame.stance, qc=qc,
         timings={"keypoints_s": t_kp, "fit_s": fit.seconds, "frames": T,
                  "keypoints_ms_per_frame": 1000 * t_kp / T, "fit_ms_per_frame": 1000 * fit.seconds / T},
+        person_masks=kept, person_mask_width=mask_width if len(kept) else 0,
     )
 
 

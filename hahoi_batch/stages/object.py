@@ -253,7 +253,7 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
         sources["masks"] = "precomputed"
     else:
         prompt = sidecar.get("prompt")
-        seg = ObjectSegmenter(config.masks, prompt=prompt, frames=T)
+        seg = ObjectSegmenter(config.masks, prompt=prompt, frames=T, static_camera=human.qc.get("camera_moving") is False)
         prompt_region = _prompt_region(prompt, W, H) if prompt else None
         masks = np.zeros((T, H, W), bool)
         waiting: dict[int, np.ndarray] = {}  # frames before the object is found (prompt-less or a later prompt)
@@ -265,6 +265,8 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
             hands_px = _hand_pixels(body.hand_pos[t], K[t], E[t])
             hint = masks[t - 1] if t and masks[t - 1].any() else (prompt_region if prompt and prompt["frame"] == t else None)
             never = _never_object(occluder, t, hint, body.hand_pos[t], E[t], config.occluder_front_m)
+            if seg.start < 0 and hint is None:
+                never = _visible_part(never, human.person_mask(t, W, H), config.masks.occluder_margin)
             masks[t] = seg.update(rgb, never, hands_px).mask
             if seg.start < 0:
                 waiting[t] = rgb
@@ -445,6 +447,21 @@ def _mask_occluder(body_depth: np.ndarray, previous: np.ndarray | None, hand_dep
     if front_m is not None and hand_depth is not None and np.isfinite(hand_depth).any():
         grown &= body_depth > np.nanmin(hand_depth) + front_m
     return body & ~grown
+
+
+def _visible_part(never: np.ndarray, person: np.ndarray | None, margin: float) -> np.ndarray:
+    """Before the object is found, the fitted body's silhouette ``never`` (H, W) less what the
+    detector saw of the person (``person``, grown by 2 x ``margin`` of the image diagonal): body
+    pixels that look like no person are covered by something, such as a pushed chair or box in
+    front of the legs, which the silhouette alone would hide from detection."""
+    import cv2
+
+    if person is None or not person.any():
+        return never
+    H, W = never.shape
+    r = max(1, int(round(2 * margin * np.hypot(W, H))))
+    grown = cv2.dilate(person.view(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
+    return never & grown
 
 
 def _never_object(occluder: "BodyOccluder", t: int, previous, hand_pos, E, front_m: float | None) -> np.ndarray:

@@ -174,7 +174,7 @@ def write_bad_inputs(out: str | Path, log=None) -> list[Case]:
     make("uhd-4k.mp4", "-vf", "scale=3840:2160", *x264, "-preset", "ultrafast", group="size", note="3840x2160 (4K UHD)",
          sidecar=_sidecar(base_side, (3840 / W, 2160 / H)))
     make("over-8k.mp4", "-vf", "scale=8192:4608", "-frames:v", "3", *x264, "-preset", "ultrafast", group="size", expect="fail",
-         reason="larger than", note="8192x4608: above ingest.max_pixels", sidecar=_sidecar(base_side, (8192 / W, 4608 / H)))
+         reason="exceeds max_pixels", note="8192x4608: above ingest.max_pixels", sidecar=_sidecar(base_side, (8192 / W, 4608 / H)))
 
     # --- frame rates: the same frames presented at another rate ------------------------------------------
     for fps in (1, 5, 24, 29.97, 60, 120, 240):
@@ -212,9 +212,9 @@ def write_bad_inputs(out: str | Path, log=None) -> list[Case]:
 
     # --- content: people and objects ---------------------------------------------------------------------
     _run("-f", "lavfi", "-i", f"testsrc2=size={W}x{H}:rate=30:duration=0.8", *x264, corpus / "no-person.mp4")
-    add("no-person.mp4", "content", "fail", "no person", note="a test pattern: nobody in it")
+    add("no-person.mp4", "content", "fail", "a person was found in 0 of", note="a test pattern: nobody in it")
     _run("-f", "lavfi", "-i", f"color=c=gray:size={W}x{H}:rate=30:duration=0.8", *x264, corpus / "empty-gray.mp4")
-    add("empty-gray.mp4", "content", "fail", "no person", note="a flat gray video")
+    add("empty-gray.mp4", "content", "fail", "a person was found in 0 of", note="a flat gray video")
     _run("-i", base, "-i", base, "-filter_complex", "hstack=inputs=2", *x264, corpus / "two-people.mp4")
     add("two-people.mp4", "content", "ok", note="the clip twice side by side (640x240): two people, each with a box; one is converted",
         sidecar=_sidecar(base_side, None))
@@ -230,7 +230,7 @@ def write_bad_inputs(out: str | Path, log=None) -> list[Case]:
     _run("-stream_loop", "7", "-i", base, *x264, corpus / "long-loop.mp4")
     add("long-loop.mp4", "length", "ok", note=f"{8 * BASE_SPEC['frames']} frames: the clip looped 8 times", sidecar=side)
     _run("-stream_loop", "49", "-i", base, "-vf", "scale=64:48", *x264, corpus / "too-long.mp4")
-    add("too-long.mp4", "length", "fail", "longer than", note=f"{50 * BASE_SPEC['frames']} frames: above the job's ingest.max_frames")
+    add("too-long.mp4", "length", "fail", "more than max_frames", note=f"{50 * BASE_SPEC['frames']} frames: above the job's ingest.max_frames")
 
     # --- names and file kinds ----------------------------------------------------------------------------
     for name, note in (("café ünïcödé.mp4", "unicode in the name"), ("name with  spaces.mp4", "spaces in the name"),

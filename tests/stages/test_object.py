@@ -185,3 +185,27 @@ def test_refine_masks_cuts_a_leak_to_the_tracked_silhouette():
     assert changed.tolist() == [True, False, False]
     assert (refined[0] >= sil[0]).all() and refined[0, 90:110, 110:130].sum() == 0
     assert (refined[1] == masks[1]).all() and (refined[2] == sil[2]).all()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("motion", ["lift", "push"])
+def test_no_prompt_finds_a_lifted_or_pushed_box(tmp_path, anny, motion):
+    """No prompt: the box is found from the hands, lifted or pushed with both hands. The human
+    comes from the human stage (MediaPipe + fit), whose visible-person masks release the body
+    pixels the box covers, and whose static camera lets detection compare frames directly."""
+    from hahoi_batch.stages.human import HumanConfig, reconstruct_human
+    from hahoi_batch.stages.ingest import sidecar_intrinsics
+    from hahoi_batch.synth.motion import SynthSpec, generate
+    from hahoi_batch.synth.video import render_sequence
+
+    seed = {"lift": 3, "push": 2}[motion]
+    seq = generate(SynthSpec.from_dict({"seed": seed, "motion": motion, "object": "box", "frames": 60, "width": 320, "height": 240}), anny)
+    r = render_sequence(seq, anny, tmp_path, size=(320, 240), camera="static", ground_truth=False)
+    doc = read_sidecar(r.sidecar)
+    doc.pop("prompt")
+    human = reconstruct_human(r.video, anny, HumanConfig(), intrinsics=sidecar_intrinsics(doc))
+    assert human.person_masks.shape[0] == 60 and human.person_mask(30, 320, 240).any()
+    assert human.qc["camera_moving"] is False
+    res = reconstruct_object(r.video, human, anny, doc, ObjectConfig())
+    assert res.sources["masks"] == "segmenter"
+    assert res.qc["rendered_mask_iou"] > 0.6 and res.qc["visible_share"] > 0.7, res.qc
