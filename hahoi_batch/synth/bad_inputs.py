@@ -27,7 +27,7 @@ import numpy as np
 
 CASES_JSON = "cases.json"
 CORPUS_DIR = "corpus"
-BASE_SPEC = {"seed": 3, "motion": "lift", "object": "box", "frames": 24, "fps": 30.0}
+BASE_SPEC = {"seed": 3, "motion": "lift", "object": "box", "frames": 16, "fps": 30.0}
 BASE_SIZE = (320, 240)
 
 
@@ -148,8 +148,8 @@ def write_bad_inputs(out: str | Path, log=None) -> list[Case]:
     # rotate=270: displayed turned 270 degrees clockwise, which undoes transpose=1 (90 clockwise)
     _run("-i", corpus / "rotated-phone.mp4", "-c", "copy", "-metadata:s:v:0", "rotate=270", work / "rot.mp4")
     os.replace(work / "rot.mp4", corpus / "rotated-phone.mp4")
-    make("variable-rate.mp4", "-vf", "setpts='if(lt(N,12),N/30,0.4+(N-12)/15)/TB'", "-fps_mode", "vfr", *x264,
-         group="container", note="variable frame rate: 12 frames at 30 fps, then 15 fps", sidecar=side)
+    make("variable-rate.mp4", "-vf", "setpts='if(lt(N,8),N/30,8/30+(N-8)/15)/TB'", "-fps_mode", "vfr", *x264,
+         group="container", note="variable frame rate: 8 frames at 30 fps, then 15 fps", sidecar=side)
     make("shifted-start.mkv", "-c", "copy", "-output_ts_offset", "3", group="container", note="Matroska whose first frame is at 3 s", sidecar=side)
     make("matroska.mkv", *x264, group="container", note="H.264 in Matroska", sidecar=side)
     make("webm-vp9.webm", "-c:v", "libvpx-vp9", "-deadline", "realtime", "-cpu-used", "8", "-b:v", "1M", group="container", note="VP9 in WebM", sidecar=side)
@@ -223,7 +223,7 @@ def write_bad_inputs(out: str | Path, log=None) -> list[Case]:
         sidecar={k: v for k, v in side.items() if k != "prompt"})
     shutil.copyfile(base, corpus / "no-sidecar.mp4")
     add("no-sidecar.mp4", "content", "fail", "prompt",
-        note="no sidecar: no intrinsics, template or prompt; the box is not found from the hands in 24 frames, and the message says which prompt to give")
+        note=f"no sidecar: no intrinsics, template or prompt; the box is not found from the hands in {BASE_SPEC['frames']} frames, and the message says which prompt to give")
 
     # --- length ----------------------------------------------------------------------------------------
     make("one-frame.mp4", "-frames:v", "1", *x264, group="length", expect="fail", reason="min_frames", note="a single frame", sidecar=side)
