@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The test suite (slow tests included unless HAHOI_FAST=1). Extra arguments go to pytest.
+# The test suite (slow tests included unless HAHOI_FAST=1; long ones with HAHOI_LONG=1). Extra arguments go to pytest.
 # HAHOI_TEST_WORKERS: parallel pytest-xdist workers (default 0: serial), a test file per worker. On the
 # 2-core VM two workers were no faster: 452 passed in 1750 s, with torch fits 5x slower under contention.
 source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
@@ -13,7 +13,12 @@ if ! { command -v chromium && command -v ffmpeg; } >/dev/null 2>&1 && command -v
     || echo "warning: chromium / ffmpeg could not be installed; the tests that need them will fail" >&2
 fi
 args=(-q -ra --timeout=1200)
-[[ "${HAHOI_FAST:-0}" == 1 ]] && args+=(-m "not slow")
+# HAHOI_FAST=1: no slow tests; long tests (the one-job bad-input corpus, the ten-kill resume) only
+# with HAHOI_LONG=1, which .ci/run sets: they add about 10 minutes on 2 cores
+marks=()
+[[ "${HAHOI_FAST:-0}" == 1 ]] && marks+=("not slow")
+[[ "${HAHOI_LONG:-0}" != 1 ]] && marks+=("not long")
+if [[ ${#marks[@]} -gt 0 ]]; then m="${marks[0]}"; for x in "${marks[@]:1}"; do m="$m and $x"; done; args+=(-m "$m"); fi
 workers="${HAHOI_TEST_WORKERS:-0}"
 [[ "$workers" -gt 0 ]] && args+=(-n "$workers" --dist loadfile)
 # the versions this run resolved (results of the learning and tracking tests depend on them)

@@ -148,6 +148,7 @@ def _cmdline(pid: int) -> str:
 
 
 @pytest.mark.slow
+@pytest.mark.long
 def test_ten_kills_of_driver_and_workers_then_resume_is_byte_identical(tmp_path):
     """SIGKILL at 10 points, chosen by progress with a fixed seed: five of a Ray worker (the job
     goes on: Ray re-runs the task) and five of the driver alone, its embedded Ray left up, each

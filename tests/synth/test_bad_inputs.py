@@ -30,6 +30,7 @@ def test_outcome_rules():
 
 
 @pytest.mark.slow
+@pytest.mark.long
 def test_the_bad_input_corpus_converts_in_one_job(tmp_path):
     root = tmp_path / "bad"
     cases = write_bad_inputs(root)
