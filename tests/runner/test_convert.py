@@ -381,3 +381,49 @@ def test_a_shard_that_cannot_be_written_stays_invisible_and_resumes(tmp_path):
     r3 = _cli("convert", str(job_path2), "--output", str(tmp_path / "clean"))
     assert r3.returncode == 0, r3.stderr
     assert _manifest_hashes(tmp_path / "clean") == _manifest_hashes(out)
+
+
+@pytest.fixture
+def small_tmpfs(tmp_path):
+    """A tmpfs mount point (root only: skipped where mounting is not allowed); unmounted after."""
+    mnt = tmp_path / "tmpfs"
+    mnt.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mnt)], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip() or r.returncode})")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+def _tree_bytes(root: Path) -> int:
+    return sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
+
+
+@pytest.mark.slow
+def test_a_real_full_disk_leaves_no_partial_shard_and_resumes(tmp_path, small_tmpfs):
+    """The output on a real tmpfs too small for the dataset: the shards that do not fit fail with
+    ENOSPC, nothing partial is visible, what is visible validates; once the mount grows, the same
+    command writes the rest, byte-identical to a run on an ordinary disk."""
+    corpus = make_corpus(tmp_path, n=6, frames=8)
+    job_path, job = make_job(tmp_path, corpus, shard_size=2, previews={"enabled": False}, work_dir=str(tmp_path / "work"))
+    ref = tmp_path / "reference"
+    r = _cli("convert", str(job_path), "--output", str(ref), "--no-validate")
+    assert r.returncode == 0, r.stderr
+    shard = max(_tree_bytes(d) for d in (ref / "shards").iterdir())
+    # room for dataset.json, the reports and about one and a half shards: the second cannot stage
+    size_kb = (_tree_bytes(ref) - sum(_tree_bytes(d) for d in (ref / "shards").iterdir()) + int(1.5 * shard)) // 1024 + 8
+    subprocess.run(["mount", "-o", f"remount,size={size_kb}k", str(small_tmpfs)], check=True)
+    out = small_tmpfs / "ds"
+    r = _cli("convert", str(job_path), "--output", str(out))
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert "No space left on device" in r.stdout and "run the same command again to resume" in r.stdout
+    visible = sorted(p.name for p in (out / "shards").iterdir())
+    assert all(n.startswith("shard-") for n in visible) and len(visible) < 3  # no staging left, not all written
+    assert validate(out).ok
+    subprocess.run(["mount", "-o", "remount,size=64m", str(small_tmpfs)], check=True)  # space is back
+    r2 = _cli("convert", str(job_path), "--output", str(out))
+    assert r2.returncode == 0, r2.stdout + r2.stderr
+    assert _manifest_hashes(out) == _manifest_hashes(ref)
