@@ -1,4 +1,4 @@
-# The generated bad-input corpus (hahoi_batch/synth/bad_inputs.py): 63 awkward and broken inputs.
+# The generated bad-input corpus (hahoi_batch/synth/bad_inputs.py): 64 awkward and broken inputs.
 #   python -m hahoi_batch.synth.bad_inputs out/bad-inputs    # writes corpus/ and cases.json
 #   hahoi-batch convert jobs/bad_inputs.yaml
 # Every input ends converted or as a recorded failure naming the file and the problem
