@@ -106,14 +106,16 @@ def make_id(rel: str) -> str:
     parts[-1] = _stem(parts[-1])
     ident = "--".join(SAFE_ID.sub("_", p) for p in parts).strip("._-")
     if not all(p.isascii() for p in parts):
-        ident = f"{ident}-{_short_hash(rel)}" if ident else f"u-{_short_hash(rel)}"
+        ident = f"{ident}-{path_hash(rel)}" if ident else f"u-{path_hash(rel)}"
     ident = ident or "sequence"
     if len(ident) > 128:
         ident = ident[:111] + "-" + hashlib.sha256(ident.encode()).hexdigest()[:16]
     return ident
 
 
-def _short_hash(rel: str) -> str:
+def path_hash(rel: str) -> str:
+    """8 hex digits of the SHA-256 of a corpus-relative path (POSIX separators): what tells apart
+    inputs whose derived ids would be equal."""
     import hashlib
 
     return hashlib.sha256(rel.replace("\\", "/").encode("utf-8")).hexdigest()[:8]
@@ -263,7 +265,7 @@ def enumerate_corpus(corpus: Corpus) -> list[CorpusItem]:
     for base, explicit, uri, rel, sidecar in named:
         sid = base
         if not explicit and len(derived[base]) > 1:  # clip.mp4 and clip.mov: each gets its path's hash
-            sid = f"{base[:119]}-{_short_hash(rel)}"
+            sid = f"{base[:119]}-{path_hash(rel)}"
         item = CorpusItem(sid, uri, _kind(uri), sidecar)
         if sid in items and items[sid].uri != uri:  # the same relative path under two inputs, or one explicit id twice
             raise CorpusError(f"two corpus inputs map to sequence id {base!r}: {items[sid].uri} and {uri}; set 'sequence_id' in a sidecar")

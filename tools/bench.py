@@ -957,7 +957,8 @@ def bench_bad_inputs(args) -> dict:
 
     import yaml
 
-    from hahoi_batch.synth.bad_inputs import CORPUS_DIR, outcomes, write_bad_inputs
+    from hahoi_batch.runner.outcomes import outcomes
+    from hahoi_batch.synth.bad_inputs import CORPUS_DIR, write_bad_inputs
 
     tmp = Path(args.out or tempfile.mkdtemp(prefix="hahoi-bench-bad-"))
     cases = write_bad_inputs(tmp)

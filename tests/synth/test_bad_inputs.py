@@ -13,14 +13,16 @@ from pathlib import Path
 import pytest
 import yaml
 
-from hahoi_batch.synth.bad_inputs import CASES_JSON, CORPUS_DIR, outcomes, write_bad_inputs
+from hahoi_batch.runner.outcomes import outcomes
+from hahoi_batch.synth.bad_inputs import CASES_JSON, CORPUS_DIR, write_bad_inputs
 from hahoi_batch.validate import validate
 
 REPO = Path(__file__).resolve().parents[2]
 
 
 def test_outcome_rules():
-    from hahoi_batch.synth.bad_inputs import Case, Outcome
+    from hahoi_batch.runner.outcomes import Outcome
+    from hahoi_batch.synth.bad_inputs import Case
 
     ok, bad = Case("a.mp4", "container", "ok"), Case("b.mp4", "damage", "fail", "truncated")
     assert Outcome(ok, "a", "converted").as_expected and not Outcome(ok, "a", "failed", message="x").as_expected
