@@ -169,6 +169,7 @@ def test_a_shard_killed_mid_upload_stays_invisible(s3_env, anny, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.long
 def test_convert_to_s3_matches_a_local_run_and_resumes(s3_env, tmp_path):
     """``convert`` with ``output: s3://...`` through the embedded Ray: the same manifests as a
     local output, report.html and job_report.json in the bucket, and a re-run skips every shard."""

@@ -402,6 +402,7 @@ def _tree_bytes(root: Path) -> int:
 
 
 @pytest.mark.slow
+@pytest.mark.long
 def test_a_real_full_disk_leaves_no_partial_shard_and_resumes(tmp_path, small_tmpfs):
     """The output on a real tmpfs too small for the dataset: the shards that do not fit fail with
     ENOSPC, nothing partial is visible, what is visible validates; once the mount grows, the same

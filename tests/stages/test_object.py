@@ -188,6 +188,7 @@ def test_refine_masks_cuts_a_leak_to_the_tracked_silhouette():
 
 
 @pytest.mark.slow
+@pytest.mark.long
 @pytest.mark.parametrize("motion", ["lift", "push"])
 def test_no_prompt_finds_a_lifted_or_pushed_box(tmp_path, anny, motion):
     """No prompt: the box is found from the hands, lifted or pushed with both hands. The human
