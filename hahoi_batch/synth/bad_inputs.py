@@ -121,8 +121,9 @@ def write_bad_inputs(out: str | Path, log=None) -> list[Case]:
     def add(name, group, expect, reason="", note="", sidecar: dict | str | bytes | None = None):
         if sidecar is not None:
             path = corpus / f"{name}.json"
-            data = sidecar if isinstance(sidecar, bytes) else (sidecar if isinstance(sidecar, str) else json.dumps(sidecar, indent=1)).encode()
-            atomic.write_bytes(path, data)
+            if isinstance(sidecar, dict):
+                sidecar = json.dumps(sidecar, indent=1)
+            atomic.write_bytes(path, sidecar if isinstance(sidecar, bytes) else sidecar.encode())
         cases.append(Case(name, group, expect, reason, note))
         if log:
             log(f"[{len(cases)}] {group}: {name} (expect {expect})")
