@@ -13,6 +13,7 @@
     python tools/bench.py human-fit --inputs .relay5/human_fit.npz --device cuda                  # issue #6: fit time
     python tools/bench.py object-track --prepare-only --inputs .relay5/object --size 640x480      # CPU: rendered cases
     python tools/bench.py object-track --inputs .relay5/object --device cuda:0                    # issue #7: tracker fps
+    python tools/bench.py scale --table                              # rendered corpus on a loopback multi-node Ray cluster (--full: 64 x 300 frames)
 
 Each prints one JSON line of results (medians where repeated) and the machine it ran on; copy the
 figures into docs/benchmarks.md with the date and command.
@@ -1202,11 +1203,15 @@ def main() -> None:
     ot.add_argument("--skinning", default="auto", choices=["auto", "default", "lbs"], help="Anny skinning (auto: torch LBS where Warp has no CPU compiler)")
     ot.add_argument("--host-time", action="store_true", help="per frame: tracker update vs time inside wp.launch (on --device cpu "
                     "the rest is the host work a GPU cannot hide; IoU counts by kernel, as on a GPU)")
+    import bench_scale  # tools/bench_scale.py: the scale-out benchmark
+
+    bench_scale.add_parser(sub)
     args = p.parse_args()
     if args.bench == "physics" and args.prepare_only and not args.problems:
         p.error("--prepare-only needs --problems FILE")
     benches = {"bench_contract": bench_contract, "bench_runner": bench_runner, "bench_physics": bench_physics, "bench_physics-cpu": bench_physics_cpu, "bench_contact": bench_contact, "bench_preview": bench_preview, "bench_plan": bench_plan, "bench_bad-inputs": bench_bad_inputs, "bench_human": bench_human, "bench_object": bench_object,
                "bench_human-fit": bench_human_fit, "bench_object-track": bench_object_track}
+    benches["bench_scale"] = bench_scale.bench_scale
     result = benches[f"bench_{args.bench}"](args)
     result["machine"] = machine()
     result["date"] = time.strftime("%Y-%m-%d")
