@@ -29,6 +29,7 @@ from typing import Callable
 import numpy as np
 
 from hahoi_batch.perception.config import ScaleConfig
+from hahoi_batch.perception.mask_stack import MaskStack
 from hahoi_batch.structures import ObjectMesh
 
 
@@ -44,23 +45,23 @@ class ScaleEstimate:
     reregistered: bool
 
 
-def select_reference_frames(masks: np.ndarray, occluders: np.ndarray | None = None,
-                            config: ScaleConfig | None = None) -> np.ndarray:
-    """Indices (<= n,) of clean frames: mask area >= min_area, bounding box clear of the image
+def select_reference_frames(masks, occluders=None, config: ScaleConfig | None = None) -> np.ndarray:
+    """Indices (<= n,) of clean frames of ``masks`` (T, H, W) (a ``MaskStack`` or bool array;
+    ``occluders[t]`` an (H, W) occluder mask): mask area >= min_area, bounding box clear of the image
     border, occluders (e.g. the person mask) covering at most ``max_occlusion`` of the mask grown
     by a few pixels; among those, the frames whose area is closest to the median, spread evenly
     over time."""
     config = config or ScaleConfig()
-    masks = np.asarray(masks, bool)
+    masks = MaskStack.of(masks)
     T, H, W = masks.shape
-    area = masks.reshape(T, -1).sum(1)
+    area = masks.area
     ok = area >= config.min_area
     for t in np.flatnonzero(ok):
-        ys, xs = np.nonzero(masks[t])
-        if ys.min() == 0 or xs.min() == 0 or ys.max() == H - 1 or xs.max() == W - 1:
+        y0, y1, x0, x1 = masks.box(t)
+        if y0 == 0 or x0 == 0 or y1 == H or x1 == W:
             ok[t] = False
         elif occluders is not None:
-            y0, y1, x0, x1 = max(ys.min() - 3, 0), ys.max() + 4, max(xs.min() - 3, 0), xs.max() + 4
+            y0, y1, x0, x1 = max(y0 - 3, 0), y1 + 3, max(x0 - 3, 0), x1 + 3
             covered = np.asarray(occluders[t][y0:y1, x0:x1], bool).sum()
             ok[t] = covered <= config.max_occlusion * area[t]
     cand = np.flatnonzero(ok)

@@ -171,16 +171,18 @@ def _stacked(a: np.ndarray, frames: int, path: Path, what: str) -> np.ndarray:
 # --- masks --------------------------------------------------------------------------------------
 
 
-def load_object_masks(path, frames: int, width: int, height: int) -> np.ndarray:
+def load_object_masks(path, frames: int, width: int, height: int) -> "MaskStack":
     """Object masks of a video of ``frames`` frames of ``width`` x ``height`` px from a PNG folder,
     a COCO RLE JSON file or an .npz file (module docstring).
 
-    Returns (frames, height, width) bool, True = object; frames not given are all-False.
-    Raises ``InputError`` naming the file and the problem.
+    Returns a ``MaskStack`` (frames, height, width), True = object (``np.asarray`` gives the bool
+    array); frames not given are all-False. Raises ``InputError`` naming the file and the problem.
     """
+    from hahoi_batch.perception.mask_stack import MaskStack
+
     _check_size(frames, width, height)
     path = _existing(path, "object masks")
-    out = np.zeros((frames, height, width), dtype=bool)
+    out = MaskStack(frames, height, width)
     if path.is_dir():
         for t, f in _frame_files(path, (".png",), frames, "PNG mask").items():
             image = _read_image(f)
@@ -191,7 +193,7 @@ def load_object_masks(path, frames: int, width: int, height: int) -> np.ndarray:
     suffix = path.suffix.lower()
     if suffix == ".json":
         for t, mask in _rle_masks(path, frames):
-            out[t] |= _fit(mask.astype(np.uint8), width, height, path, t) != 0
+            out[t] = out[t] | (_fit(mask.astype(np.uint8), width, height, path, t) != 0)
         return out
     if suffix == ".npz":
         masks = _npz_masks(path, frames)

@@ -13,7 +13,9 @@ Steps (``reconstruct_object``):
 3. **masks**: ``precomputed.masks`` (PNG folder, COCO RLE, npz), else the embedded segmenter
    (``perception.object_masks``: prompt box/point from the sidecar, else the region next to a hand
    that moves with it; propagated by GrabCut), streamed forwards; the frames before the object is
-   found are buffered (at most ``max_buffered_frames``) and segmented backwards from there.
+   found are buffered (at most ``max_buffered_frames`` and ``max_buffered_mb``) and segmented
+   backwards from there. Masks are held as a ``MaskStack`` (each frame's box, bit-packed and
+   deflated) and the occluder as cropped, deflated depth: neither grows by W x H per frame.
 4. **depth**: ``precomputed.depth`` (MoGe-style relative maps) calibrated to the human anchor
    (``fitting.depth``); by default none: the tracker's support prior (floor or hands) and the
    metric mesh's size place the object along the viewing ray.
@@ -38,12 +40,14 @@ over the visible frames that were tracked, not interpolated).
 from __future__ import annotations
 
 import time
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from hahoi_batch.geometry import rotations as rot
+from hahoi_batch.perception.mask_stack import MaskStack
 from hahoi_batch.perception.object_mesh import PRIMITIVES, load_template, primitive_dims_from_extent, primitive_mesh
 from hahoi_batch.perception.object_tracker import (
     HEALTHY, INTERPOLATED, REREGISTER, ObjectTracker, TrackResult, depth_gaps, interpolate_frozen, rotation_grid,
@@ -77,8 +81,9 @@ class ObjectResult:
     qc: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     sources: dict = field(default_factory=dict)
-    masks: np.ndarray | None = None
-    """(T, H, W) bool observed masks, only with ``reconstruct_object(..., keep_masks=True)``."""
+    masks: MaskStack | None = None
+    """(T, H, W) observed masks (``np.asarray`` gives the bool array), only with
+    ``reconstruct_object(..., keep_masks=True)``."""
 
 
 # --- mesh ---------------------------------------------------------------------------------------
@@ -165,8 +170,9 @@ class BodyOccluder:
         self.size = (max(1, round(camera.width * self.k)), max(1, round(camera.height * self.k)))
         first = body_model.forward(body.shape, body.root_pos[:1], body.joint_rot[:1], with_vertices=True).vertices[0]
         self.scene = Scene([RenderMesh(vertices=first.astype(np.float32), faces=body_model.faces, instance_id=1)], device=device)
-        self.small: list[np.ndarray] = []
-        self._silhouettes: np.ndarray | None = None
+        # per rendered frame: the body's box in the reduced image and its depth there, deflated
+        # (a 4K video's 320 px depths would hold 115 kB a frame as they are)
+        self._small: list[tuple[tuple[int, int, int, int], bytes]] = []
         self._chunk, self._start = None, -1
 
     def _vertices(self, t: int) -> np.ndarray:
@@ -184,22 +190,47 @@ class BodyOccluder:
         self.scene.update(0, vertices=self._vertices(t).astype(np.float32))
         K = self.camera.intrinsics[t] * np.float32(self.k)
         w, h = self.size
-        d = render_batch(self.scene, K, self.camera.world_to_camera[t], w, h, shade=False)["depth"][0]
-        self.small.append(d.astype(np.float16))
-        return self.small[-1]
+        d = render_batch(self.scene, K, self.camera.world_to_camera[t], w, h, shade=False)["depth"][0].astype(np.float16)
+        rows, cols = np.flatnonzero(d.any(1)), np.flatnonzero(d.any(0))
+        box = (rows[0], rows[-1] + 1, cols[0], cols[-1] + 1) if rows.size else (0, 0, 0, 0)
+        self._small.append((box, zlib.compress(d[box[0]:box[1], box[2]:box[3]].tobytes(), 1)))
+        return d
 
-    def silhouettes(self) -> np.ndarray:
-        """(T, H, W) bool body silhouettes of every rendered frame at the frame's size, built once
-        (the primitive fit and the scale search both gate reference frames on them)."""
-        if self._silhouettes is None or len(self._silhouettes) != len(self.small):
-            self._silhouettes = np.stack([self.full(t) > 0 for t in range(len(self.small))])
-        return self._silhouettes
+    def __len__(self) -> int:
+        """Frames rendered so far."""
+        return len(self._small)
+
+    def small(self, t: int) -> np.ndarray:
+        """(h, w) float16 body depth of frame t at the reduced size (0 = no body)."""
+        (y0, y1, x0, x1), data = self._small[t]
+        out = np.zeros(self.size[::-1], np.float16)
+        out[y0:y1, x0:x1] = np.frombuffer(zlib.decompress(data), np.float16).reshape(y1 - y0, x1 - x0)
+        return out
+
+    def silhouettes(self) -> "_Silhouettes":
+        """The body silhouettes of the rendered frames, indexable like a (T, H, W) bool array at
+        the frame's size (each frame built when read: the primitive fit and the scale search gate
+        reference frames on them)."""
+        return _Silhouettes(self)
 
     def full(self, t: int) -> np.ndarray:
         """(H, W) float32 body depth of frame t at the frame's size."""
         import cv2
 
-        return cv2.resize(self.small[t].astype(np.float32), (self.camera.width, self.camera.height), interpolation=cv2.INTER_NEAREST)
+        return cv2.resize(self.small(t).astype(np.float32), (self.camera.width, self.camera.height), interpolation=cv2.INTER_NEAREST)
+
+
+class _Silhouettes:
+    """``BodyOccluder``'s silhouettes: ``sil[t]`` is frame t's (H, W) bool body silhouette."""
+
+    def __init__(self, occluder: BodyOccluder):
+        self.occluder = occluder
+
+    def __len__(self) -> int:
+        return len(self.occluder)
+
+    def __getitem__(self, t: int) -> np.ndarray:
+        return self.occluder.full(int(t)) > 0
 
 
 def _hand_centres(hand_pos: np.ndarray, E: np.ndarray) -> np.ndarray:
@@ -255,22 +286,24 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
         prompt = sidecar.get("prompt")
         seg = ObjectSegmenter(config.masks, prompt=prompt, frames=T, static_camera=human.qc.get("camera_moving") is False)
         prompt_region = _prompt_region(prompt, W, H) if prompt else None
-        masks = np.zeros((T, H, W), bool)
+        masks = MaskStack(T, H, W)
         waiting: dict[int, np.ndarray] = {}  # frames before the object is found (prompt-less or a later prompt)
+        # bounded memory: at most max_buffered_frames, and at most max_buffered_mb of them (4K: 24.9 MB a frame)
+        keep = min(config.max_buffered_frames, int(config.max_buffered_mb * 2**20 // (3 * W * H)))
         n = 0
         for t, _, rgb in iter_frames(video_path):
             if t >= T:
                 break
             occluder.render(t)
             hands_px = _hand_pixels(body.hand_pos[t], K[t], E[t])
-            hint = masks[t - 1] if t and masks[t - 1].any() else (prompt_region if prompt and prompt["frame"] == t else None)
+            hint = masks[t - 1] if t and masks.area[t - 1] else (prompt_region if prompt and prompt["frame"] == t else None)
             never = _never_object(occluder, t, hint, body.hand_pos[t], E[t], config.occluder_front_m)
             if seg.start < 0 and hint is None:
                 never = _visible_part(never, human.person_mask(t, W, H), config.masks.occluder_margin)
             masks[t] = seg.update(rgb, never, hands_px).mask
             if seg.start < 0:
                 waiting[t] = rgb
-                if len(waiting) > config.max_buffered_frames:  # bounded memory: the oldest stay empty
+                if len(waiting) > keep:  # the oldest stay empty
                     waiting.pop(min(waiting))
             elif waiting:
                 waiting[t] = rgb
@@ -378,12 +411,13 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
 
 def _visible(masks: np.ndarray, config: ObjectConfig) -> np.ndarray:
     """(T,) bool: frames whose mask (T, H, W) is large enough to be an observation."""
-    return masks.reshape(len(masks), -1).sum(1) >= config.tracker.min_mask_px
+    return MaskStack.of(masks).area >= config.tracker.min_mask_px
 
 
-def refine_masks(mesh: ObjectMesh, result: TrackResult, masks: np.ndarray, K: np.ndarray, E: np.ndarray, W: int, H: int,
-                 config: ObjectConfig, chunk: int = 32) -> tuple[np.ndarray, np.ndarray]:
-    """Masks (T, H, W) bool cut to the tracked object's silhouette, and (T,) bool: the masks that changed.
+def refine_masks(mesh: ObjectMesh, result: TrackResult, masks, K: np.ndarray, E: np.ndarray, W: int, H: int,
+                 config: ObjectConfig, chunk: int = 32) -> tuple[MaskStack, np.ndarray]:
+    """Masks (T, H, W) (a ``MaskStack`` or bool array) cut to the tracked object's silhouette, as a
+    new MaskStack, and (T,) bool: the masks that changed.
 
     The object alone is rendered at each tracked pose (its whole silhouette: the visible mask lies
     inside it) and grown by ``config.mask_refine_margin``. Only healthy and degraded frames cut:
@@ -396,8 +430,10 @@ def refine_masks(mesh: ObjectMesh, result: TrackResult, masks: np.ndarray, K: np
     from hahoi_batch.perception.object_tracker import DEGRADED
 
     rm = RenderMesh(vertices=np.asarray(mesh.vertices, np.float32), faces=np.asarray(mesh.faces, np.int32))
-    trusted = np.isin(result.mode, (HEALTHY, DEGRADED)) & masks.reshape(len(masks), -1).any(1)
+    masks = MaskStack.of(masks)
+    trusted = np.isin(result.mode, (HEALTHY, DEGRADED)) & (masks.area > 0)
     out = masks.copy()
+    changed = np.zeros(len(masks), bool)
     idx = np.flatnonzero(trusted)
     for i in range(0, len(idx), chunk):
         ts = idx[i:i + chunk]
@@ -407,10 +443,12 @@ def refine_masks(mesh: ObjectMesh, result: TrackResult, masks: np.ndarray, K: np
             if not s.any():
                 continue
             ys, xs = np.nonzero(s)
-            out[t] &= _dilate(s, max(2.0, config.mask_refine_margin * max(np.ptp(ys), np.ptp(xs))))
-    inter = (out & masks).reshape(len(masks), -1).sum(1)
-    union = np.maximum((out | masks).reshape(len(masks), -1).sum(1), 1)
-    return out, inter / union < config.mask_refine_changed
+            m = masks[t]
+            cut = m & _dilate(s, max(2.0, config.mask_refine_margin * max(np.ptp(ys), np.ptp(xs))))
+            out[t] = cut
+            # the cut lies inside the mask: IoU = |cut| / |mask|
+            changed[t] = np.count_nonzero(cut) / max(int(masks.area[t]), 1) < config.mask_refine_changed
+    return out, changed
 
 
 def _prompt_region(prompt: dict, width: int, height: int) -> np.ndarray:
@@ -471,13 +509,13 @@ def _never_object(occluder: "BodyOccluder", t: int, previous, hand_pos, E, front
     return _mask_occluder(occluder.full(t), previous, depths, front_m)
 
 
-def _segment_backwards(frames: dict, masks: np.ndarray, start: int, occluder: "BodyOccluder", body, K, E,
+def _segment_backwards(frames: dict, masks: MaskStack, start: int, occluder: "BodyOccluder", body, K, E,
                        config: ObjectConfig) -> None:
     """Fill the masks of the buffered frames before ``start`` (where the object was found) by
     tracking backwards from its mask there."""
     from hahoi_batch.perception.object_masks import ObjectSegmenter
 
-    if not masks[start].any():
+    if not masks.area[start]:
         return
     back = ObjectSegmenter(config.masks, {"frame": 0, "mask": masks[start]}, start + 1)
     for t in range(start, -1, -1):
@@ -498,7 +536,7 @@ def _clean_frames(masks, occluder: BodyOccluder, n: int) -> np.ndarray:
 
     ref = select_reference_frames(masks, occluder.silhouettes(), ScaleConfig(reference_frames=n))
     if len(ref) == 0:  # nothing passes the gates: the largest masks
-        ref = np.sort(np.argsort(masks.reshape(len(masks), -1).sum(1))[::-1][:n])
+        ref = np.sort(np.argsort(MaskStack.of(masks).area)[::-1][:n])
     return ref
 
 
@@ -536,7 +574,7 @@ def _score_precomputed(cam_from_obj, mesh, masks, occ, K, E, depth, config: Obje
         R = E[t][:, :3].T @ M[:3, :3]  # world_from_object = camera_to_world @ camera_from_object
         p = E[t][:, :3].T @ (M[:3, 3] - E[t][:, 3])
         poses[t] = np.concatenate([p, rot.from_matrix(R)])
-        if masks[t].sum() >= config.tracker.min_mask_px:
+        if masks.area[t] >= config.tracker.min_mask_px:
             obs = tracker._crop(masks[t], K[t], E[t], poses[t][None], occ(t), None if depth is None else depth[t])
             h, i, _ = tracker._score(poses[t][None], K[t], E[t], obs)
             health[t], iou[t] = h[0], i[0]

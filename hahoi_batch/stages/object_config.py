@@ -42,5 +42,6 @@ class ObjectConfig(StageConfig):
     mask_refine_margin: float = Field(0.06, ge=0, description="Growth of the tracked silhouette that a refined mask may fill [share of the silhouette's longest side; at least 2 px].")
     mask_refine_changed: float = Field(0.97, gt=0, le=1, description="A mask changed when its IoU with the refined one is below this; the clip is re-tracked only then.")
     max_buffered_frames: int = Field(600, ge=0, description="Frames kept in memory while the object is not found yet, to segment them backwards once it is.")
+    max_buffered_mb: float = Field(2048, ge=0, description="At most this much [MiB] of such frames (RGB, W x H x 3 bytes each: 4K keeps 82 frames, 1080p 345).")
     device: str | None = Field(None, description="Warp device of the renderer (None: Warp's default, CUDA when present).")
     min_visible_fraction: float = Field(0.1, ge=0, le=1, description="Fail the sequence when the object's mask is empty in more than 1 - this share of frames.")
