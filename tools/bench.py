@@ -305,8 +305,9 @@ def bench_object(args) -> dict:
                     terr = np.linalg.norm(res.track.pos - gt.object.pos, axis=1)
                     rerr = rotation_error_deg(res.track.quat, gt.object.quat, sym)
                     seen = gt_masks.reshape(T, -1).any(1)
-                    inter = (res.masks & gt_masks).reshape(T, -1).sum(1)
-                    union = (res.masks | gt_masks).reshape(T, -1).sum(1)
+                    found = np.asarray(res.masks)
+                    inter = (found & gt_masks).reshape(T, -1).sum(1)
+                    union = (found | gt_masks).reshape(T, -1).sum(1)
                     row = {"sequence": seq.sequence_id, "camera": camera, "mode": mode, "frames": T,
                            "trans_cm": round(100 * float(np.median(terr)), 1),
                            "rot_deg": None if mode == "primitive" else round(float(np.median(rerr)), 1),
