@@ -101,8 +101,10 @@ def human_qc(body_model, body: BodyTrack, fit: HumanFit, frame: WorldFrame, fps:
     foot_slide_median_mps: median horizontal speed of sole points in stance [m/s];
     stance_fraction: share of (frame, sole point) pairs in stance; present_fraction; up_source.
     """
-    posed = body_model.forward(body.shape, body.root_pos, body.joint_rot, with_vertices=True)
-    lowest = posed.vertices[..., 2].min(axis=1)
+    # posed in chunks: a whole clip's vertices at once would hold (T, V, 3) floats
+    lowest = np.concatenate([body_model.forward(body.shape, body.root_pos[s:s + 128], body.joint_rot[s:s + 128],
+                                                with_vertices=True).vertices[..., 2].min(axis=1)
+                             for s in range(0, body.num_frames, 128)])
     feet = fit.body_points[:, FOOT_POINTS]  # the fit is in world coordinates
     st = frame.stance[1:] & frame.stance[:-1]
     slide = np.linalg.norm(np.diff(feet[..., :2], axis=0), axis=-1) * fps
