@@ -23,6 +23,10 @@ on the (frame, vertex) pairs of body vertices within ``penetration_band_m`` of t
 with the refined joints (``contact.posing``); stage 4 re-poses from stage 3's body with only the
 wrists and fingers free. Loss terms are in square centimetres (``contact.losses``).
 
+On a GPU (``config.device``) the per-frame work outside the stages runs there too: the body's
+vertices are skinned there (``contact.posed``) and the penetration band is queried there in one
+batch; on the CPU the numpy versions run, which are faster there.
+
 Shapes: T frames, F free joints, K PCA components.
 """
 
@@ -36,6 +40,7 @@ import numpy as np
 import torch
 
 from hahoi_batch.contact import losses
+from hahoi_batch.contact.posed import posed_vertices, to_object_frame as posed_to_object_frame
 from hahoi_batch.contact.posing import BodyPosing, matrix_to_axis_angle, with_local_rotations
 from hahoi_batch.contact.proposals import HAND_REGIONS, Proposals, body_regions, to_object_frame
 from hahoi_batch.fitting.skeleton import axis_angle_to_matrix
@@ -60,19 +65,47 @@ class RefineReport:
     pairs: int = 0
 
 
-def _device(name: str) -> torch.device:
+def resolve_device(name: str) -> torch.device:
+    """The torch device of ``config.device``; the CPU, with a warning, where a GPU is asked for but none is visible."""
     if name.startswith("cuda") and not torch.cuda.is_available():
         log.warning("contact: %s requested but no GPU is visible; optimising on the CPU", name)
         return torch.device("cpu")
     return torch.device(name)
 
 
-def _band(body, traj: Trajectory, sdf, band: float, limit: int) -> tuple[np.ndarray, np.ndarray]:
+def _band(body, traj: Trajectory, sdf, band: float, limit: int, device="cpu", chunk: int = 128) -> tuple[np.ndarray, np.ndarray]:
     """The penetration term's body vertices and the frames it looks at them in: (vertices (N,)
     within ``band`` [m] of the object in some tau0 frame, at most ``limit``, the deepest first;
     pairs (P, 2) of (frame, index into vertices) where the vertex lies within ``band`` in that
     frame). A vertex far from the object in a frame cannot reach it within the few centimetres a
-    refinement moves, so those frames are left out of its term."""
+    refinement moves, so those frames are left out of its term. Every vertex of every frame is
+    posed and queried on ``device`` (float64 queries, float32 distances as ``_band_reference``);
+    on the CPU the numpy reference is faster and runs instead."""
+    if torch.device(device).type == "cpu":
+        return _band_reference(body, traj, sdf, band, limit)
+    return _band_torch(body, traj, sdf, band, limit, device, chunk)
+
+
+def _band_torch(body, traj: Trajectory, sdf, band: float, limit: int, device, chunk: int = 128) -> tuple[np.ndarray, np.ndarray]:
+    """``_band`` on a torch device, ``chunk`` frames at a time."""
+    b, T = traj.body, traj.num_frames
+    dist = None
+    for s in range(0, T, chunk):
+        sl = slice(s, min(T, s + chunk))
+        v = posed_vertices(body, b, frames=sl, device=device)
+        d = sdf.query(posed_to_object_frame(v, traj.object.pos[sl], traj.object.quat[sl])).float()
+        if dist is None:
+            dist = torch.empty((T, d.shape[1]), dtype=torch.float32, device=device)  # (T, V) [m]
+        dist[sl] = d
+    nearest = dist.min(0).values.cpu().numpy()
+    near = np.flatnonzero(nearest < band)
+    ids = np.sort(near[np.argsort(nearest[near], kind="stable")[:limit]])
+    t, k = torch.nonzero(dist[:, torch.as_tensor(ids, device=device)] < band, as_tuple=True)
+    return ids, np.stack([t.cpu().numpy(), k.cpu().numpy()], 1)
+
+
+def _band_reference(body, traj: Trajectory, sdf, band: float, limit: int) -> tuple[np.ndarray, np.ndarray]:
+    """``_band`` in numpy, 32 frames at a time through the body model (the plain version ``_band`` replaces)."""
     b = traj.body
     T = traj.num_frames
     dist = []
@@ -120,7 +153,7 @@ class _Scene:
         regions = body_regions(body)
         hands = np.concatenate([regions[r][:: max(1, len(regions[r]) // 80)] for r in HAND_REGIONS if r in regions])
         contact = np.concatenate([s.body_vertices for s in proposals.segments]) if proposals.segments else np.zeros(0, np.int64)
-        band, pairs = _band(body, traj, sdf, config.penetration_band_m, config.penetration_vertices)
+        band, pairs = _band(body, traj, sdf, config.penetration_band_m, config.penetration_vertices, device)
         ids = np.unique(np.concatenate([band, hands, contact]).astype(np.int64))
         self.ids = ids
         col = {int(v): k for k, v in enumerate(ids)}
@@ -154,7 +187,7 @@ class _Scene:
         """Pose the vertex table from ``track`` (a ``BodyTrack``) with the free joints: the arms
         (when ``arms``), the wrists and the fingers. Stage 4 re-poses from stage 3's result without
         the arms, so only the vertices below the wrists move there."""
-        body, device, T = self.body, self.device, self.num_frames
+        body, device = self.body, self.device
         self.n_arm = len(self.arms) if arms else 0
         fingers = [np.asarray(p.joints, np.int64) for p in self.priors]
         self.free = np.concatenate([self.arms[: self.n_arm], self.wrists, *fingers])
@@ -170,13 +203,10 @@ class _Scene:
             moved[j] |= moved[parents[j]]
         ids = self.ids
         moving = moved[body.rest(track.shape).skin_indices[ids]].any(1)
-        v0 = np.empty((T, len(ids), 3), np.float32)
-        for s in range(0, T, 32):
-            sl = slice(s, min(T, s + 32))
-            v0[sl] = body.forward(track.shape, track.root_pos[sl], track.joint_rot[sl], with_vertices=True).vertices[:, ids]
-        self.v0 = torch.as_tensor(v0, device=device)
+        self.v0 = posed_vertices(body, track, ids, device=device)  # (T, N, 3)
         self.moving_cols = torch.as_tensor(np.flatnonzero(moving), dtype=torch.long, device=device)
-        self.posing = BodyPosing(body, track, self.free, ids[moving], device=device, vertices0=v0[:, moving])
+        self.posing = BodyPosing(body, track, self.free, ids[moving], device=device,
+                                 vertices0=self.v0[:, self.moving_cols].cpu().numpy())
         self.finger_aa0 = [matrix_to_axis_angle(self.posing.free_local0[:, sl]) for sl in self.finger_slices]
         self.coeffs0 = [torch.as_tensor(p.encode(a.cpu().numpy()), dtype=torch.float32, device=device)
                         for p, a in zip(self.priors, self.finger_aa0)]
@@ -276,7 +306,7 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
     ``stages.contact_config.ContactConfig``; ``sdf``: the object's ``SDFGrid``; ``priors``: the
     (left, right) ``bodies.hand_prior.HandPrior``. Returns the refined trajectory (object poses,
     arm / wrist / finger rotations; everything else as tau0's) and the report."""
-    device = _device(config.device)
+    device = resolve_device(config.device)
     if config.threads:
         torch.set_num_threads(config.threads)
     report = RefineReport()

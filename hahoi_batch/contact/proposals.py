@@ -36,7 +36,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import torch
 
+from hahoi_batch.contact.posed import posed_vertices, to_object_frame as posed_to_object_frame
 from hahoi_batch.geometry import rotations as rot
 from hahoi_batch.geometry.camera import project
 from hahoi_batch.structures import ObjectMesh, Trajectory
@@ -123,6 +125,19 @@ def to_object_frame(points: np.ndarray, traj: Trajectory, frames=slice(None)) ->
     return rot.rotate(rot.conjugate(q)[:, None], np.asarray(points, np.float64) - p[:, None])
 
 
+def object_distances_reference(vertices: np.ndarray, traj: Trajectory, sdf) -> tuple[np.ndarray, np.ndarray]:
+    """World vertices (T, N, 3) of every frame -> (object-frame positions (T, N, 3) float64 [m],
+    the grid's signed distances there (T, N) float64 [m]), in numpy."""
+    local = to_object_frame(vertices, traj)
+    return local, sdf.query_reference(local)
+
+
+def object_distances(vertices: torch.Tensor, traj: Trajectory, sdf) -> tuple[np.ndarray, np.ndarray]:
+    """``object_distances_reference`` on the vertices' torch device (float64, one batch)."""
+    local = posed_to_object_frame(vertices, traj.object.pos, traj.object.quat)
+    return local.cpu().numpy(), sdf.query(local).cpu().numpy()
+
+
 def _project(points: np.ndarray, traj: Trajectory) -> np.ndarray:
     """World points (T, N, 3) -> pixels (T, N, 2) of the trajectory's camera (behind it: nan)."""
     uv, z = project(points, traj.camera)
@@ -135,19 +150,18 @@ class Evidence:
     surface points."""
 
     def __init__(self, body, traj: Trajectory, mesh: ObjectMesh, sdf, samples: np.ndarray, regions: dict[str, np.ndarray],
-                 per_region: int = 200):
+                 per_region: int = 200, device="cpu"):
+        """``body`` may be a ``contact.posed.DeviceBody``; ``device``: where the per-frame work runs."""
         self.traj, self.samples, self.regions = traj, samples, regions
-        T = traj.num_frames
+        self.device = torch.device(device)
         self.sub = {r: v[:: max(1, len(v) // per_region)] for r, v in regions.items()}
         ids = np.unique(np.concatenate(list(self.sub.values())))
         self._col = {int(v): k for k, v in enumerate(ids)}
-        self.vertices = np.empty((T, len(ids), 3), np.float32)
-        b = traj.body
-        for s in range(0, T, 64):
-            sl = slice(s, min(T, s + 64))
-            self.vertices[sl] = body.forward(b.shape, b.root_pos[sl], b.joint_rot[sl], with_vertices=True).vertices[:, ids]
-        self.local = to_object_frame(self.vertices, traj)
-        self.distance = sdf.query_reference(self.local)  # (T, n) signed [m]
+        v = posed_vertices(body, traj.body, ids, device=self.device)
+        self.vertices = v.cpu().numpy()  # (T, n, 3) float32 world [m]
+        # (T, n, 3) float64 object frame [m], (T, n) signed distance [m]
+        self.local, self.distance = (object_distances_reference(self.vertices, traj, sdf) if self.device.type == "cpu"  # numpy is faster there
+                                     else object_distances(v, traj, sdf))
 
     def segment_pose(self, body, start: int, end: int) -> np.ndarray:
         """(F, V, 3) object-frame positions of every body vertex on up to 8 frames spread over
@@ -173,12 +187,7 @@ class Evidence:
         uv_o = _project(pts, traj)
         uv_h = _project(traj.body.hand_pos[:, side].astype(np.float64), traj)
         tol = overlap_px * float(np.hypot(traj.camera.width, traj.camera.height))
-        out = np.zeros(traj.num_frames, bool)
-        for t in range(traj.num_frames):
-            o, h = uv_o[t][np.isfinite(uv_o[t]).all(1)], uv_h[t][np.isfinite(uv_h[t]).all(1)]
-            if len(o) and len(h):
-                out[t] = (np.linalg.norm(h[:, None] - o[None], axis=-1).min() < tol)
-        return out
+        return overlap_frames(uv_h, uv_o, tol, self.device)
 
     def object_speed(self, fps: float) -> np.ndarray:
         """(T,) object speed [m/s]."""
@@ -194,6 +203,31 @@ class Evidence:
         vo = np.gradient(self.traj.object.pos.astype(np.float64), axis=0) * fps
         vh = np.gradient(np.asarray(track, np.float64), axis=0) * fps
         return np.linalg.norm(vh - vo, axis=1) < 0.5 * self.object_speed(fps) + moving_m_s
+
+
+def overlap_frames_reference(uv_h: np.ndarray, uv_o: np.ndarray, tol: float) -> np.ndarray:
+    """(T,) bool: some finite hand pixel (uv_h (T, H, 2)) lies within ``tol`` [px] of some finite
+    object pixel (uv_o (T, M, 2)) of the same frame; the plain per-frame loop ``overlap_frames``
+    replaces."""
+    out = np.zeros(len(uv_h), bool)
+    for t in range(len(uv_h)):
+        o, h = uv_o[t][np.isfinite(uv_o[t]).all(1)], uv_h[t][np.isfinite(uv_h[t]).all(1)]
+        if len(o) and len(h):
+            out[t] = (np.linalg.norm(h[:, None] - o[None], axis=-1).min() < tol)
+    return out
+
+
+def overlap_frames(uv_h: np.ndarray, uv_o: np.ndarray, tol: float, device="cpu", chunk: int = 128) -> np.ndarray:
+    """``overlap_frames_reference`` batched over frames on ``device`` (float64): a pair counts when
+    both pixels are finite and their distance is below ``tol``."""
+    h = torch.as_tensor(np.asarray(uv_h, np.float64), device=device)
+    o = torch.as_tensor(np.asarray(uv_o, np.float64), device=device)
+    out = torch.zeros(len(h), dtype=torch.bool, device=device)
+    for s in range(0, len(h), chunk):
+        hs, os_ = h[s:s + chunk], o[s:s + chunk]
+        d = torch.linalg.vector_norm(hs[:, :, None] - os_[:, None], dim=-1)  # (t, H, M) [px]; nan where a pixel is
+        out[s:s + chunk] = (d < tol).flatten(1).any(1)  # nan compares False, as the reference's finite filter
+    return out.cpu().numpy()
 
 
 def _normal(sdf, points: np.ndarray, h: float = 1e-3) -> np.ndarray:
@@ -251,14 +285,14 @@ def _segments(active: dict[str, np.ndarray], cues: dict[str, dict[str, np.ndarra
     return sorted(out, key=lambda seg: (seg.start, seg.end))
 
 
-def from_evidence(body, traj: Trajectory, mesh: ObjectMesh, sdf, fps: float, config, seed: int = 0) -> Proposals:
+def from_evidence(body, traj: Trajectory, mesh: ObjectMesh, sdf, fps: float, config, seed: int = 0, device="cpu") -> Proposals:
     """Proposals from tau0 (``config``: ``stages.contact_config.ProposalConfig``; ``sdf``: the
-    object's ``SDFGrid``)."""
+    object's ``SDFGrid``; ``device``: the torch device of the per-frame evidence)."""
     from hahoi_batch.geometry.metrics import sample_surface
 
     regions = body_regions(body)
     samples = sample_surface(mesh.vertices, mesh.faces, config.object_points, seed=seed).astype(np.float32)
-    ev = Evidence(body, traj, mesh, sdf, samples, regions)
+    ev = Evidence(body, traj, mesh, sdf, samples, regions, device=device)
     rig = body.fit_rig()
     moving = ev.object_speed(fps) > config.moving_m_s
     cues: dict[str, dict[str, np.ndarray]] = {"proximity": {}, "overlap": {}, "motion": {}, "support": {}}
@@ -295,7 +329,7 @@ def from_evidence(body, traj: Trajectory, mesh: ObjectMesh, sdf, fps: float, con
     return Proposals(_segments(active, cues, ev, body, sdf, config, regions), "evidence")
 
 
-def from_precomputed(contacts, body, traj: Trajectory, mesh: ObjectMesh, sdf, config, seed: int = 0) -> Proposals:
+def from_precomputed(contacts, body, traj: Trajectory, mesh: ObjectMesh, sdf, config, seed: int = 0, device="cpu") -> Proposals:
     """Proposals from a contact file read by ``perception.precomputed_contacts.load_contacts``:
     its segments and body vertices (or parts, whose facing vertices are taken as for the evidence)
     and its object points, vertices of the template, or the nearest samples to the body vertices."""
@@ -303,7 +337,7 @@ def from_precomputed(contacts, body, traj: Trajectory, mesh: ObjectMesh, sdf, co
 
     regions = body_regions(body)
     samples = sample_surface(mesh.vertices, mesh.faces, config.object_points, seed=seed).astype(np.float32)
-    ev = Evidence(body, traj, mesh, sdf, samples, regions)
+    ev = Evidence(body, traj, mesh, sdf, samples, regions, device=device)
     parts = list(body.contact_parts)
     part_of_vertex = np.asarray(body.part_of_vertex())
     out = []

@@ -17,6 +17,10 @@ QC: penetration of tau* and of tau0 (``penetration_cm``, ``coarse_penetration_cm
 distance of the proposed contact vertices to the surface over their segments
 (``contact_distance_cm``), contact persistence, and the change from tau0 (joints, object position
 and rotation). Synthetic inputs carry exact ground truth and skip the stage.
+
+On a GPU (``device`` of the config) every step that poses the whole clip (proposals, the
+optimisation's setup, QC) skins the body there (``contact.posed.DeviceBody``); exact mesh
+distances of QC stay on the CPU.
 """
 
 from __future__ import annotations
@@ -34,10 +38,29 @@ from hahoi_batch.structures import ObjectMesh, Sequence, Trajectory, replace
 log = logging.getLogger(__name__)
 
 
-def contact_distance_cm(body, traj: Trajectory, mesh: ObjectMesh, proposals) -> float | None:
+def contact_distance_cm(body, traj: Trajectory, mesh: ObjectMesh, proposals, device="cpu") -> float | None:
     """Mean over the segments' frames of the mean unsigned distance of their body contact vertices
     to the object's surface [cm] (exact signed distance, ``geometry.metrics.MeshSDF``); None
-    without segments."""
+    without segments. The vertices are posed and moved into the object frame on ``device``
+    (``body`` may be a ``contact.posed.DeviceBody``), the distances are the CPU's."""
+    from hahoi_batch.contact.posed import posed_vertices, to_object_frame
+    from hahoi_batch.geometry.metrics import MeshSDF
+
+    if not proposals.segments:
+        return None
+    sdf = MeshSDF(mesh.vertices, mesh.faces)
+    per_frame = []
+    for seg in proposals.segments:
+        frames = np.arange(seg.start, seg.end)
+        v = posed_vertices(body, traj.body, seg.body_vertices, frames, device=device)
+        local = to_object_frame(v, traj.object.pos[frames], traj.object.quat[frames]).cpu().numpy()
+        per_frame.extend(np.abs(sdf(local)).mean(1))
+    return float(np.mean(per_frame) * 100.0)
+
+
+def contact_distance_cm_reference(body, traj: Trajectory, mesh: ObjectMesh, proposals) -> float | None:
+    """``contact_distance_cm`` through ``contact.metrics.signed_distances`` (the body model's
+    vertices, 16 frames at a time), the plain version it replaces."""
     from hahoi_batch.contact.metrics import signed_distances
     from hahoi_batch.geometry.metrics import MeshSDF
 
@@ -62,10 +85,10 @@ def change_qc(tau0: Trajectory, tau: Trajectory) -> dict:
 
 
 def propose(body, tau0: Trajectory, mesh: ObjectMesh, sdf, fps: float, config: ContactConfig, contacts_file: str | None = None,
-            template: bool = False):
+            template: bool = False, device="cpu"):
     """The contact proposals of ``config.source`` (auto: the contact file when given, else the
     evidence). ``template``: the mesh is the sidecar's template, so per-vertex object
-    probabilities of the file may index it."""
+    probabilities of the file may index it. ``device``: where the per-frame evidence is computed."""
     from hahoi_batch.contact import proposals as prop
 
     if config.source == "precomputed" and not contacts_file:
@@ -77,8 +100,8 @@ def propose(body, tau0: Trajectory, mesh: ObjectMesh, sdf, fps: float, config: C
 
         contacts = load_contacts(contacts_file, tau0.num_frames, body.rest(tau0.body.shape).vertices.shape[0], tuple(body.contact_parts),
                                  num_object_vertices=len(mesh.vertices) if template else None)
-        return prop.from_precomputed(contacts, body, tau0, mesh, sdf, config.proposals)
-    return prop.from_evidence(body, tau0, mesh, sdf, fps, config.proposals)
+        return prop.from_precomputed(contacts, body, tau0, mesh, sdf, config.proposals, device=device)
+    return prop.from_evidence(body, tau0, mesh, sdf, fps, config.proposals, device=device)
 
 
 def refine_sequence(seq: Sequence, body, config: ContactConfig, contacts_file: str | None = None, report: dict | None = None,
@@ -87,7 +110,8 @@ def refine_sequence(seq: Sequence, body, config: ContactConfig, contacts_file: s
     docstring; ``contacts_file`` and ``template`` as in ``propose``). ``report``, when given, receives the proposals' segments and source and the
     seconds of each step (``sdf``, ``proposals``, the four stages, ``qc``)."""
     from hahoi_batch.bodies.hand_prior import hand_priors
-    from hahoi_batch.contact.optimize import refine
+    from hahoi_batch.contact.optimize import refine, resolve_device
+    from hahoi_batch.contact.posed import on_device
     from hahoi_batch.geometry.sdf_grid import SDFGrid
     from hahoi_batch.stages.object import proximity_contacts
     from hahoi_batch.stages.qc import kinematic_qc
@@ -95,24 +119,27 @@ def refine_sequence(seq: Sequence, body, config: ContactConfig, contacts_file: s
     report = {} if report is None else report
     seconds = report.setdefault("seconds", {})
     t0 = start = time.perf_counter()
+    device = resolve_device(config.device)
+    # on a GPU the body's vertices are skinned there: every step below poses the whole clip
+    gpu_body = on_device(body, device)
     tau0, mesh = seq.trajectories["kinematic"], seq.mesh
     sdf = SDFGrid.from_mesh(mesh.vertices, mesh.faces, max_cells=config.sdf_cells, margin=config.sdf_margin_m)
     seconds["sdf"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    proposals = propose(body, tau0, mesh, sdf, seq.fps, config, contacts_file, template)
+    proposals = propose(gpu_body, tau0, mesh, sdf, seq.fps, config, contacts_file, template, device)
     seconds["proposals"] = time.perf_counter() - t0
     report.update(segments=[(s.start, s.end, list(s.regions)) for s in proposals.segments], source=proposals.source)
     t0 = time.perf_counter()
-    tau, refined = refine(body, tau0, mesh, proposals, sdf, hand_priors(body, config.hands.pca_components), config)
+    tau, refined = refine(gpu_body, tau0, mesh, proposals, sdf, hand_priors(body, config.hands.pca_components), config)
     seconds["setup"] = time.perf_counter() - t0 - sum(refined.seconds.values())
     seconds.update(refined.seconds)
     t0 = time.perf_counter()
-    tau = replace(tau, contacts=proximity_contacts(body, tau.body, mesh, tau.object))
+    tau = replace(tau, contacts=proximity_contacts(gpu_body, tau.body, mesh, tau.object))
     qc = dict(seq.qc)
     qc["coarse_penetration_cm"] = seq.qc.get("penetration_cm")
-    qc.update(kinematic_qc(tau, mesh, body, seq.fps))
+    qc.update(kinematic_qc(tau, mesh, gpu_body, seq.fps))
     qc["tracking_error"] = seq.qc.get("tracking_error")
-    qc["contact_distance_cm"] = contact_distance_cm(body, tau, mesh, proposals)
+    qc["contact_distance_cm"] = contact_distance_cm(gpu_body, tau, mesh, proposals, device)
     qc.update(change_qc(tau0, tau))
     seconds["qc"] = time.perf_counter() - t0
     log.info("%s: contact refinement of %d frames, %d segments (%s), %.1f s; penetration %.3f -> %.3f cm",
