@@ -38,7 +38,11 @@ GROUPS = {"ingest": "decode", "human": "perception", "object": "perception", "ki
 
 def scale_job(corpus: Path, out: Path, *, shard_size: int, physics_batch: int, fake_gpus: bool, threads: int = 1) -> dict:
     """The benchmark's job: the rendered videos through every stage with jobs/cluster.yaml's GPU
-    fractions, one CPU per task, CPU devices, physics on the ``mpc`` controller, no previews."""
+    fractions, one CPU per task, no previews. With fake GPUs the stages run on the CPU and physics
+    on the ``mpc`` controller; with real ones on ``cuda`` and physics on ``ppo`` (jobs/cluster.yaml)."""
+    dev = "cpu" if fake_gpus else "cuda"
+    physics = ({"controller": "mpc", "mpc": {"threads": threads}} if fake_gpus
+               else {"controller": "ppo", "sim": {"device": "cuda:0"}})
     cpu = {"num_cpus": 1}
     gpu = {name: {"num_cpus": 1, "num_gpus": f} for name, f in GPU_FRACTIONS.items()}
     return {
@@ -49,10 +53,10 @@ def scale_job(corpus: Path, out: Path, *, shard_size: int, physics_batch: int, f
         "shard_size": shard_size,
         "stages": {
             "ingest": {"resources": cpu},
-            "human": {"resources": gpu["human"], "fit": {"device": "cpu", "threads": threads}},
-            "object": {"resources": gpu["object"], "device": "cpu"},
-            "contact": {"resources": gpu["contact"], "device": "cpu", "threads": threads},
-            "physics": {"resources": gpu["physics"], "controller": "mpc", "mpc": {"threads": threads}, "batch_size": physics_batch},
+            "human": {"resources": gpu["human"], "fit": {"device": dev, "threads": threads}},
+            "object": {"resources": gpu["object"], "device": "cpu" if fake_gpus else "cuda:0"},
+            "contact": {"resources": gpu["contact"], "device": dev, "threads": threads},
+            "physics": {"resources": gpu["physics"], **physics, "batch_size": physics_batch},
             "export": {"resources": cpu},
         },
         "previews": {"enabled": False},
