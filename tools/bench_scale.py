@@ -269,7 +269,7 @@ class LoopbackCluster:
     def stop(self) -> int:
         """Stop what this cluster started: SIGTERM to each ``ray start`` process group (workers
         first), SIGKILL after 20 s, then SIGKILL to any process left naming the temp dir. Returns
-        how many such processes were left for the last step."""
+        how many such processes were left for the last step. The temp dir is removed."""
         for p in reversed(self.procs):
             with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.killpg(p.pid, signal.SIGTERM)
@@ -286,6 +286,11 @@ class LoopbackCluster:
             with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.kill(pid, signal.SIGKILL)
         self.procs = []
+        if left:
+            time.sleep(1.0)
+        import shutil
+
+        shutil.rmtree(self.temp_dir, ignore_errors=True)  # Ray's session files; the start logs stay in root
         return len(left)
 
     def tables(self) -> list[dict]:
