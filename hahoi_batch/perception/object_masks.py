@@ -748,7 +748,10 @@ class ObjectSegmenter:
         # the person's shadow moves with the hands too: darker than the background, its chromaticity
         ratio = cv2.blur(cur.sum(2), blur) / np.maximum(cv2.blur(still.sum(2), blur), 1)
         chroma = np.abs(cur / np.maximum(cur.sum(2, keepdims=True), 1) - still / np.maximum(still.sum(2, keepdims=True), 1)).max(2)
-        shadow = (ratio < 0.95) & (cv2.blur(chroma, blur) < 0.04)
+        # and it keeps the texture it darkens (the earlier frame scaled by the darkening explains
+        # it); a dark gray object moving over a gray floor is as dark and as colourless, but not that
+        scaled = cv2.blur(np.abs(cur - ratio[..., None] * still).mean(2), blur)
+        shadow = (ratio < 0.95) & (cv2.blur(chroma, blur) < 0.04) & (scaled < c.motion_threshold)
         # where the person was in the earlier frame, nothing is known of the background
         was = cv2.dilate(o0.view(np.uint8), _disc(c.occluder_margin * diag))
         was_still = cv2.warpPerspective(was, Hm, (wid, hgt), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP) > 0

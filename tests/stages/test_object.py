@@ -189,18 +189,19 @@ def test_refine_masks_cuts_a_leak_to_the_tracked_silhouette():
 
 @pytest.mark.slow
 @pytest.mark.long
-@pytest.mark.parametrize("motion", ["lift", "push"])
-def test_no_prompt_finds_a_lifted_or_pushed_box(tmp_path, anny, motion):
-    """No prompt: the box is found from the hands, lifted or pushed with both hands. The human
-    comes from the human stage (MediaPipe + fit), whose visible-person masks release the body
-    pixels the box covers, and whose static camera lets detection compare frames directly."""
+@pytest.mark.parametrize("motion,obj,seed", [("lift", "box", 3), ("push", "box", 2), ("push", "chair", 2)])
+def test_no_prompt_finds_a_lifted_or_pushed_object(tmp_path, anny, motion, obj, seed):
+    """No prompt: the object is found from the hands, a box lifted or pushed with both hands, a
+    dark gray chair pushed (as dark and colourless as the person's shadow, which detection leaves
+    out; only a shadow keeps the texture it darkens). The human comes from the human stage
+    (MediaPipe + fit), whose visible-person masks release the body pixels the object covers, and
+    whose static camera lets detection compare frames directly."""
     from hahoi_batch.stages.human import HumanConfig, reconstruct_human
     from hahoi_batch.stages.ingest import sidecar_intrinsics
     from hahoi_batch.synth.motion import SynthSpec, generate
     from hahoi_batch.synth.video import render_sequence
 
-    seed = {"lift": 3, "push": 2}[motion]
-    seq = generate(SynthSpec.from_dict({"seed": seed, "motion": motion, "object": "box", "frames": 60, "width": 320, "height": 240}), anny)
+    seq = generate(SynthSpec.from_dict({"seed": seed, "motion": motion, "object": obj, "frames": 60, "width": 320, "height": 240}), anny)
     r = render_sequence(seq, anny, tmp_path, size=(320, 240), camera="static", ground_truth=False)
     doc = read_sidecar(r.sidecar)
     doc.pop("prompt")
