@@ -13,8 +13,9 @@ if ! { command -v chromium && command -v ffmpeg; } >/dev/null 2>&1 && command -v
     || echo "warning: chromium / ffmpeg could not be installed; the tests that need them will fail" >&2
 fi
 args=(-q -ra --timeout=1200)
-# HAHOI_FAST=1: no slow tests; long tests (the bad-input corpus job, ten kills, S3 conversion, full
-# tmpfs, prompt-less detection) only with HAHOI_LONG=1, which .ci/run sets: about 15 minutes on 2 cores
+# HAHOI_FAST=1: no slow tests; long tests (the bad-input corpus job, kills and faults with resume,
+# submit and placement on a loopback cluster, S3 conversion, full tmpfs, prompt-less detection) only
+# with HAHOI_LONG=1, which .ci/run sets: about 25 minutes more on 2 cores
 marks=()
 [[ "${HAHOI_FAST:-0}" == 1 ]] && marks+=("not slow")
 [[ "${HAHOI_LONG:-0}" != 1 ]] && marks+=("not long")

@@ -39,6 +39,7 @@ def _manifest_hashes(root: Path) -> dict:
     }
 
 
+@pytest.mark.long
 def test_convert_with_faults_and_resume(tmp_path):
     corpus = make_corpus(tmp_path, n=5, frames=10, bad=True)
     job_path, job = make_job(
@@ -74,6 +75,7 @@ def test_convert_with_faults_and_resume(tmp_path):
     assert _manifest_hashes(tmp_path / "again") == hashes
 
 
+@pytest.mark.long
 def test_sigkill_mid_job_then_resume_is_identical(tmp_path):
     n, shards = 12, 6
     corpus = make_corpus(tmp_path, n=n, frames=30)
@@ -218,6 +220,7 @@ def test_ten_kills_of_driver_and_workers_then_resume_is_byte_identical(tmp_path)
     assert not list((out / "shards").glob(".staging-*"))
 
 
+@pytest.mark.long
 @pytest.mark.slow
 @pytest.mark.cluster
 def test_cluster_survives_a_worker_node_dying(tmp_path):
@@ -356,6 +359,7 @@ def test_physics_runs_in_batches_of_sequences(tmp_path):
     assert all(ds.info(s)["sim_ready"] and "physics" in ds.info(s)["kinds"] for s in ds.sequence_ids)
 
 
+@pytest.mark.long
 def test_a_shard_that_cannot_be_written_stays_invisible_and_resumes(tmp_path):
     """A disk that fills up mid-shard (ENOSPC after the shard's first sequence is staged): the other
     shards are written and listed, the failed one is not visible, the job says so and exits 1; the

@@ -83,6 +83,7 @@ def _convert(tmp_path, corpus, address, fake_gpus: bool):
     return r, json.loads(results[0].read_text())
 
 
+@pytest.mark.long
 @pytest.mark.cluster
 def test_gpu_stages_run_on_the_gpu_node_with_their_fractions(cluster, video_corpus, tmp_path):
     address, dashboard, head_node, gpu_node = cluster

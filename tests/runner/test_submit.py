@@ -56,6 +56,7 @@ def _wait(address, sid, capsys, want, timeout=300) -> dict:
     pytest.fail(f"job {sid} did not end within {timeout} s")
 
 
+@pytest.mark.long
 @pytest.mark.cluster
 def test_submit_status_logs_stop(head, tmp_path, capsys):
     corpus = make_corpus(tmp_path, n=2, frames=8)
