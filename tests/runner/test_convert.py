@@ -196,9 +196,13 @@ def test_ten_kills_of_driver_and_workers_then_resume_is_byte_identical(tmp_path)
                 proc.wait()
                 done.append(kind)
             else:
-                # task workers (ray::IDLE, ray::step...), not Ray's agents: those share the node's fate
-                workers = [p for p in _descendants(proc.pid)
-                           if _cmdline(p).startswith("ray::") and not _cmdline(p).split()[0].endswith("Agent")]
+                # task workers (ray::IDLE, ray::step...), not Ray's agents: those share the node's fate.
+                # Between tasks (or while Ray starts) there may be none yet: wait for one
+                workers, deadline = [], time.time() + 60
+                while not workers and proc.poll() is None and time.time() < deadline:
+                    workers = [p for p in _descendants(proc.pid)
+                               if _cmdline(p).startswith("ray::") and not _cmdline(p).split()[0].endswith("Agent")]
+                    time.sleep(0.02)
                 if workers:
                     os.kill(rng.choice(workers), signal.SIGKILL)
                     done.append(kind)
