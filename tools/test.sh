@@ -15,7 +15,7 @@ fi
 args=(-q -ra --timeout=1200)
 # HAHOI_FAST=1: no slow tests; long tests (the bad-input corpus job, kills and faults with resume,
 # submit and placement on a loopback cluster, S3 conversion, full tmpfs, prompt-less detection) only
-# with HAHOI_LONG=1, which .ci/run sets: about 25 minutes more on 2 cores
+# with HAHOI_LONG=1, which .ci/run sets: about 20 minutes more on 2 cores (default run: 18 minutes)
 marks=()
 [[ "${HAHOI_FAST:-0}" == 1 ]] && marks+=("not slow")
 [[ "${HAHOI_LONG:-0}" != 1 ]] && marks+=("not long")
