@@ -290,17 +290,18 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
         waiting: dict[int, np.ndarray] = {}  # frames before the object is found (prompt-less or a later prompt)
         # bounded memory: at most max_buffered_frames, and at most max_buffered_mb of them (4K: 24.9 MB a frame)
         keep = min(config.max_buffered_frames, int(config.max_buffered_mb * 2**20 // (3 * W * H)))
-        n = 0
+        n, last = 0, None
         for t, _, rgb in iter_frames(video_path):
             if t >= T:
                 break
             occluder.render(t)
             hands_px = _hand_pixels(body.hand_pos[t], K[t], E[t])
-            hint = masks[t - 1] if t and masks.area[t - 1] else (prompt_region if prompt and prompt["frame"] == t else None)
+            hint = last if last is not None and last.any() else (prompt_region if prompt and prompt["frame"] == t else None)
             never = _never_object(occluder, t, hint, body.hand_pos[t], E[t], config.occluder_front_m)
             if seg.start < 0 and hint is None:
                 never = _visible_part(never, human.person_mask(t, W, H), config.masks.occluder_margin)
-            masks[t] = seg.update(rgb, never, hands_px).mask
+            last = seg.update(rgb, never, hands_px).mask  # the next frame's hint, without decoding it back
+            masks[t] = last
             if seg.start < 0:
                 waiting[t] = rgb
                 if len(waiting) > keep:  # the oldest stay empty
