@@ -1,9 +1,10 @@
 """Kinematic synthetic source: seeded human-object sequences with exact ground truth.
 
 A ``*.synth.json`` spec (schema ``synth``) names a seed, a motion (``lift``, ``carry``, ``push``,
-``sit``) and an object (``box``, ``chair``, ``cylinder``). ``generate`` turns it into a
-``Sequence`` whose ``kinematic`` trajectory is ground truth: Anny body motion, the object's 6-DoF
-pose, per-body-part contact flags and a static pinhole camera.
+``sit``, ``pull``: walk backwards dragging the object) and an object (``box``, ``chair``,
+``cylinder``). ``generate`` turns it into a ``Sequence`` whose ``kinematic`` trajectory is ground
+truth: Anny body motion, the object's 6-DoF pose, per-body-part contact flags and a static pinhole
+camera.
 
 How a motion is built:
 
@@ -18,7 +19,7 @@ How a motion is built:
 * The object is a union of primitives (boxes, cylinders; a chair = seat + backrest + 4 legs),
   sized from the body: its width is the distance between the palms at grasp time, so the palms
   touch its sides. It rests on the floor until grasped, then moves rigidly with a frame built from
-  the two palms (or, when pushed, slides with the pelvis).
+  the two palms (or, when pushed or pulled, slides along the floor with the pelvis).
 * Contacts are geometric: a body part touches the object when one of its (subsampled) vertices is
   within ``CONTACT_DISTANCE`` of the object surface (analytic signed distance of the primitives).
 
@@ -47,7 +48,7 @@ from hahoi_batch.structures import (
     Trajectory,
 )
 
-MOTIONS = ("lift", "carry", "push", "sit")
+MOTIONS = ("lift", "carry", "push", "sit", "pull")  # generate seeds with the index: append only
 OBJECTS = ("box", "chair", "cylinder")
 
 CONTACT_DISTANCE = 0.02
@@ -72,7 +73,8 @@ class SynthSpec:
     """One synthetic sequence, as in ``schemas/hahoi-v1/synth.schema.json``.
 
     seed: random seed (>= 0) of every varied quantity (body shape, object size, timing, camera).
-    motion: ``lift`` | ``carry`` | ``push`` | ``sit``; object: ``box`` | ``chair`` | ``cylinder``.
+    motion: ``lift`` | ``carry`` | ``push`` | ``sit`` | ``pull``; object: ``box`` | ``chair`` |
+    ``cylinder``.
     frames: number of frames T; fps: frame rate [1/s]; width, height: image size [pixels].
     """
 
@@ -550,7 +552,8 @@ def _step_count(duration: float) -> int:
 
 def _walk(feet: _Feet, t0: float, t1: float, yaw: float, step: float, first: int = 0) -> float:
     """Walk straight along ``yaw`` during [t0, t1] with step length ``step`` [m] (the last step
-    closes the feet). Returns the distance walked [m]."""
+    closes the feet); a negative ``step`` walks backwards, still facing ``yaw``. Returns the
+    distance walked [m] (negative backwards)."""
     n = _step_count(t1 - t0)
     if n < 2:
         return 0.0
@@ -1088,6 +1091,84 @@ def _push(rig: _Rig, rng, kind: str, t: np.ndarray, fps: float) -> _Scene:
     return _Scene(plan, obj, pos, rot.identity(len(t)))
 
 
+def _pull(rig: _Rig, rng, kind: str, t: np.ndarray, fps: float) -> _Scene:
+    """Grip an object standing on the floor ahead by its sides (a chair by the sides of its
+    backrest, which faces the body) and walk backwards a few steps, still facing it: the object
+    slides along the floor with the pelvis, the palms stay where they grip."""
+    ph = _phases(t[-1], rng, [("idle0", 0.5, True), ("walk", 2.2, True), ("idle1", 0.3, True)])
+    scale = rig.leg_length / 0.8
+    # arms reach well forward and down, out to the sides: the palms face each other on the
+    # object's sides, far enough ahead of the toes for a backward step (a barrel, wide at the
+    # grip, needs the longest reach and the narrowest grip)
+    flexion = rng.uniform(1.05, 1.25) if kind == "cylinder" else rng.uniform(0.9, 1.1)
+    abd = rng.uniform(0.05, 0.15) if kind == "cylinder" else rng.uniform(0.12, 0.3)
+    arms = _arm_pose(rig, flexion, abd, flexion + 0.25, 0.0, "grip")
+    # knees bent a little, the pelvis slightly behind the feet: the body hangs back on the load
+    pose = _pose(
+        rig,
+        drop=rng.uniform(0.03, 0.1),
+        back=0.02 * scale,
+        pitch=0.05,
+        lean=rng.uniform(0.15, 0.3),
+        neck=-0.1,
+        arms=arms,
+        flat=0.85,
+    )
+
+    # the object between the palms of the first frame (the standing pose, feet together)
+    first = rig.forward(*_compose(rig, _static_plan(rig, [pose])), with_vertices=True)
+    vertices = first.vertices[0].astype(np.float64)
+    origin, quat = _grip_frame(_palms(first)[0])
+    width, mid = _grip_width(rig, vertices, origin[0], quat[0])
+    width += 2 * GRIP_DEPTH  # palm surfaces pressed into the sides
+    palm = origin[0] + rot.rotate(quat[0], np.array([mid, 0.0, 0.0]))  # between the palm surfaces
+    palm_z = float(palm[2])
+    if kind == "box":
+        obj = _box(width, rng.uniform(0.35, 0.55), palm_z + rng.uniform(0.06, 0.14))
+        grip_y = obj.hi[1] - rng.uniform(0.035, 0.05)  # palm centres in from the near face [m]
+        limit = obj.hi[1] - grip_y - 0.02  # a shift away that keeps them on the sides [m]
+    elif kind == "cylinder":
+        obj = _cylinder(width / 2, palm_z + rng.uniform(0.06, 0.14))
+        grip_y, limit = 0.0, 0.0  # the palms touch its widest section
+    else:
+        seat_h = rng.uniform(0.42, 0.48) * scale
+        back_h = palm_z + rng.uniform(0.04, 0.1) - seat_h
+        obj = _chair(width, rng.uniform(0.38, 0.45), seat_h, rng.uniform(0.035, 0.05), back_h, rng)
+        backrest = obj.parts[1]  # on the +y side, towards the body
+        grip_y, limit = float(backrest.centre[1]), float(backrest.half[1])
+    offset = np.array([0.0, -grip_y, obj.bottom - palm_z])  # object centre from the palms [m]
+
+    # Walking backwards, the front foot stays planted while the pelvis (and the object with it)
+    # moves back over the other one: the object comes one step length closer to that foot. The
+    # step is kept short of the gap between the body (but the arms) and the object's bounding box.
+    parts = rig.body.contact_parts
+    hands = [parts.index(p) for p in ("left_hand", "right_hand", "left_forearm", "right_forearm")]
+    local = vertices - (palm + offset)
+    band = ~np.isin(rig.body.part_of_vertex(), hands) & np.all(
+        (local[:, [0, 2]] > obj.lo[[0, 2]]) & (local[:, [0, 2]] < obj.hi[[0, 2]]), axis=1
+    )
+    gap = float(local[band, 1].min() - obj.hi[1]) if band.any() else 1.0
+    step = float(np.clip(rng.uniform(0.14, 0.22) * scale, 0.05, max(gap - 0.04, 0.05)))
+    feet = _Feet(rig, np.zeros(2), 0.0)
+    # a negative step walks backwards along the heading: the feet move to +y, still facing -y
+    _walk(feet, *ph["walk"], yaw=0.0, step=-step, first=int(rng.integers(2)))
+    plan = _plan(rig, t, fps, feet, _keys([(0.0, pose)]))
+
+    root_pos, joint_rot = _compose(rig, plan)
+    palm0 = _palms(rig.forward(root_pos[:1], joint_rot[:1]))[0][0].mean(axis=0)
+    start = palm0 - origin[0] + palm + offset  # the same place relative to the real first frame
+    pos = np.repeat(start[None], len(t), axis=0)
+    pos[:, :2] += root_pos[:, :2] - root_pos[:1, :2]
+    quat_o = rot.identity(len(t))
+    frames = _check_frames(len(t))
+    check = rig.forward(root_pos[frames], joint_rot[frames], with_vertices=True)
+    shift = _clear_shift(
+        rig, obj, check.vertices.astype(np.float64), pos[frames], quat_o[frames], -1.0, limit
+    )
+    pos[:, 1] -= shift
+    return _Scene(plan, obj, pos, quat_o)
+
+
 def _sit(rig: _Rig, rng, kind: str, t: np.ndarray, fps: float) -> _Scene:
     """Walk towards a seat (chair, box or cylinder), turn around, sit down on it."""
     ph = _phases(
@@ -1285,7 +1366,7 @@ def _to_world(
     return plan, pos, quat
 
 
-_BUILDERS = {"lift": _lift, "carry": _carry, "push": _push, "sit": _sit}
+_BUILDERS = {"lift": _lift, "carry": _carry, "push": _push, "sit": _sit, "pull": _pull}
 _CHUNK = 256  # frames skinned at once
 
 

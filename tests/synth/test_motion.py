@@ -158,7 +158,7 @@ def test_feet_on_the_floor_and_object_not_below_it(generated, body, motion, obj)
     feet = [body.joint_index("foot.L"), body.joint_index("foot.R")]
     assert seq.trajectories["kinematic"].body.joint_pos[:, feet, 2].min() > 0.03
     assert ov[:, :, 2].min() >= -0.01
-    if motion in ("push", "sit"):  # resting on the floor all along
+    if motion in ("push", "sit", "pull"):  # resting on the floor all along
         assert np.abs(ov[:, :, 2].min(axis=1)).max() < 0.005
     if motion == "lift":  # on the floor at the start, lifted at the end
         assert abs(ov[0, :, 2].min()) < 0.005 and ov[-1, :, 2].min() > 0.2
@@ -201,6 +201,50 @@ def test_pushed_object_slides_with_the_body(generated, obj):
     assert np.abs(moved - walked).max() < 1e-5
     assert np.linalg.norm(moved[-1]) > 0.2
     assert rot.angle_between(tr.object.quat, tr.object.quat[:1]).max() < 1e-5
+
+
+@pytest.mark.parametrize("obj", OBJECTS)
+def test_pulled_object_slides_with_the_body_walking_backwards(generated, body, obj):
+    """Pull: the body keeps facing the object and walks backwards (pelvis and both feet move
+    against the facing direction); the object stays in front, slides on the floor with the
+    pelvis without turning, and the palms keep their place on it."""
+    seq, _, ov = generated["pull", obj]
+    tr = seq.trajectories["kinematic"]
+    root = tr.body.root_pos
+    facing = rot.rotate(tr.body.root_quat, np.array([0.0, -1.0, 0.0]))[:, :2]  # rest: faces -y
+    facing /= np.linalg.norm(facing, axis=1, keepdims=True)
+    assert np.abs(facing - facing[0]).max() < 1e-3  # no turning
+    walked = root[:, :2] - root[0, :2]
+    assert walked[-1] @ facing[0] < -0.2  # backwards [m]
+    feet = [body.joint_index("foot.L"), body.joint_index("foot.R")]
+    ankles = tr.body.joint_pos[:, feet, :2]
+    assert np.all((ankles[-1] - ankles[0]) @ facing[0] < -0.2)  # both feet stepped back
+    moved = tr.object.pos[:, :2] - tr.object.pos[0, :2]
+    assert np.abs(moved - walked).max() < 1e-5  # the object follows the pelvis
+    assert rot.angle_between(tr.object.quat, tr.object.quat[:1]).max() < 1e-5
+    assert np.abs(ov[:, :, 2].min(axis=1)).max() < 0.005  # on the floor all along
+    ahead = np.sum((tr.object.pos[:, :2] - root[:, :2]) * facing, axis=1)
+    assert ahead.min() > 0.3  # in front of the body [m]
+    palms = tr.body.hand_pos[:, :, [0, 5, 9, 13, 17]].mean(axis=2)  # (T, 2, 3)
+    local = rot.rotate(rot.conjugate(tr.object.quat)[:, None], palms - tr.object.pos[:, None])
+    assert np.abs(local - local[0]).max() < 0.01  # palm centres fixed on the object [m]
+    assert np.abs(local[0, :, 0]).min() > 0.1  # on its two sides, apart
+
+
+@pytest.mark.parametrize("obj", OBJECTS)
+def test_pulled_object_touches_only_the_gripping_arms(generated, body, obj):
+    """While the body walks backwards with the object in front, only the hands (and forearms,
+    along the object's sides) touch it, and nothing sinks deeper than the grip."""
+    seq, bv, _ = generated["pull", obj]
+    tr = seq.trajectories["kinematic"]
+    arms = [_part(body, p) for p in ("left_hand", "right_hand", "left_forearm", "right_forearm")]
+    others = np.setdiff1d(np.arange(len(body.contact_parts)), arms)
+    assert tr.contacts[:, arms[:2]].all() and not tr.contacts[:, others].any()
+    worst = 0.0
+    for f in range(0, tr.num_frames, 3):
+        local = rot.rotate(rot.conjugate(tr.object.quat[f]), bv[f, ::5] - tr.object.pos[f])
+        worst = max(worst, float(_hull_depth(seq, local).max()))
+    assert worst < 0.02
 
 
 @pytest.mark.parametrize("obj", OBJECTS)
