@@ -70,6 +70,16 @@ def temporal(x: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
     return (acc * acc).reshape(acc.shape[0], -1).sum(-1).mean()
 
 
+def drift(x: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
+    """Squared first differences along frames of ``scale * x`` (T, ...): summed over the other
+    axes, averaged over frames. On a correction (an offset from tau0) it says the correction
+    changes slowly, as a tracker's bias does; 0 for a constant correction or fewer than 2 frames."""
+    if x.shape[0] < 2:
+        return x.sum() * 0.0
+    step = (x[1:] - x[:-1]) * scale
+    return (step * step).reshape(step.shape[0], -1).sum(-1).mean()
+
+
 def pca_prior(coeffs: torch.Tensor, stdev: torch.Tensor) -> torch.Tensor:
     """Hand-pose prior: squared Mahalanobis norm of PCA coefficients (T, ..., K) with per-component
     standard deviations (K,), summed over components, averaged over the rest."""

@@ -23,6 +23,13 @@ on the (frame, vertex) pairs of body vertices within ``penetration_band_m`` of t
 with the refined joints (``contact.posing``); stage 4 re-poses from stage 3's body with only the
 wrists and fingers free. Loss terms are in square centimetres (``contact.losses``).
 
+Stages 1-3 also keep the object's correction from tau0 slowly varying (``w_drift``: squared
+first differences of the offsets, not of the poses). That term is not in the paper. A tracker's
+error is a bias that changes slowly, and contact leaves the directions along the touched faces
+unconstrained. Without the term, the correction wandered along those faces from frame to frame:
+on the perturbed lift of a cylinder the object's depth error went from -4.7 cm in tau0 to +5.7
+and -5.8 cm within one clip.
+
 On a GPU (``config.device``) the per-frame work outside the stages runs there too: the body's
 vertices are skinned there (``contact.posed``) and the penetration band is queried there in one
 batch; on the CPU the numpy versions run, which are faster there.
@@ -141,6 +148,8 @@ class _Scene:
         self.ray = t(ray / np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-9))
         step = max(1, len(mesh.vertices) // 64)
         self.anchor_points = t(np.asarray(mesh.vertices, np.float64)[::step])  # (A, 3) object frame
+        # the object's radius [cm]: a turn of omega [rad] moves its surface about omega * radius
+        self.radius_cm = float(np.linalg.norm(np.asarray(mesh.vertices, np.float64), axis=1).max()) * CM
 
         # Free joints: the arms (upper arm, forearm per side), the wrists, then the fingers of each hand.
         rig = body.fit_rig()
@@ -275,6 +284,12 @@ class _Scene:
         d: ``signed`` (T, N)."""
         return losses.penetration(d[self.pen_frames, self.pen_cols][None]) * (1.0 / self.num_frames)
 
+    def drift(self, trans: torch.Tensor, omega: torch.Tensor | None = None) -> torch.Tensor:
+        """How fast the object's correction changes [cm^2 per frame^2]: its offsets (T, 3) [m] and
+        turns (T, 3) [rad], the turns as the surface moves at the object's radius."""
+        out = losses.drift(trans, CM)
+        return out if omega is None else out + losses.drift(omega, self.radius_cm)
+
     def anchor(self, p, R) -> torch.Tensor:
         x = _to_world(self.anchor_points, p, R)
         x0 = _to_world(self.anchor_points, self.p0, self.R0)
@@ -327,7 +342,7 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
     def stage1():
         p = scene.p0 + (scene.reach * depth)[:, None] * scene.ray
         return (c.w_contact * scene.contact_nn(v_fixed, p, R_fixed) + c.w_penetration * scene.penetration(scene.signed(v_fixed, p, R_fixed, scene.band_cols))
-                + c.w_temporal * losses.temporal(p, CM))
+                + c.w_temporal * losses.temporal(p, CM) + c.w_drift * scene.drift(depth[:, None]))
 
     _adam([{"params": [depth], "lr": c.lr}], c.iterations, stage1, "depth", report)
 
@@ -339,7 +354,8 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
     def stage2():
         p, R = scene.pose(trans, omega)
         return (c.w_contact * scene.contact_nn(v_fixed, p, R) + c.w_penetration * scene.penetration(scene.signed(v_fixed, p, R, scene.band_cols))
-                + c.w_temporal_trans * losses.temporal(p, CM) + c.w_temporal_rot * losses.temporal(R) + c.w_anchor * scene.anchor(p, R))
+                + c.w_temporal_trans * losses.temporal(p, CM) + c.w_temporal_rot * losses.temporal(R) + c.w_anchor * scene.anchor(p, R)
+                + c.w_drift * scene.drift(trans, omega))
 
     _adam([{"params": [trans], "lr": c.lr_trans}, {"params": [omega], "lr": c.lr_rot}], c.iterations, stage2, "object_pose", report)
 
@@ -357,7 +373,7 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
         d = scene.signed(v, p, R)
         return (c.w_contact * scene.contact_sdf(d) + c.w_penetration * scene.penetration(d)
                 + c.w_temporal_trans * losses.temporal(p, CM) + c.w_temporal_rot * losses.temporal(R) + c.w_anchor * scene.anchor(p, R)
-                + c.w_body_anchor * losses.CM2 * ((jw - j0) ** 2).sum(-1).mean() + c.w_body_temporal * losses.temporal(jw, CM))
+                + c.w_drift * scene.drift(trans, omega) + c.w_body_anchor * losses.CM2 * ((jw - j0) ** 2).sum(-1).mean() + c.w_body_temporal * losses.temporal(jw, CM))
 
     _adam([{"params": [trans], "lr": c.lr_trans}, {"params": [omega], "lr": c.lr_rot},
            {"params": [arm_aa, wrist_aa, *coeffs], "lr": c.lr_body}], c.iterations, stage3, "joint", report)

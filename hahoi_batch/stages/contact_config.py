@@ -33,6 +33,7 @@ class DepthStageConfig(Strict):
     w_contact: float = 50.0
     w_penetration: float = 20.0
     w_temporal: float = 3.0
+    w_drift: float = Field(100.0, ge=0, description="Not in the paper. How fast the object's correction from tau0 may change: squared first differences of its offset [cm] and turn (at the object's radius, cm), per frame. A tracker's error is a slowly varying bias, and contact leaves the directions along the touched faces unconstrained, where the correction would otherwise wander.")
 
 
 class ObjectStageConfig(Strict):
@@ -46,6 +47,7 @@ class ObjectStageConfig(Strict):
     w_temporal_trans: float = 3.0
     w_temporal_rot: float = 2.0
     w_anchor: float = Field(1.0, description="Keeps the object where the video saw it: squared image-plane displacement of its points (depth is free).")
+    w_drift: float = Field(100.0, ge=0, description="Not in the paper. How fast the object's correction from tau0 may change: squared first differences of its offset [cm] and turn (at the object's radius, cm), per frame. A tracker's error is a slowly varying bias, and contact leaves the directions along the touched faces unconstrained, where the correction would otherwise wander.")
 
 
 class JointStageConfig(Strict):
@@ -60,6 +62,7 @@ class JointStageConfig(Strict):
     w_temporal_trans: float = 3.0
     w_temporal_rot: float = 2.0
     w_anchor: float = Field(1.0, description="Object image-plane anchor as in stage 2.")
+    w_drift: float = Field(100.0, ge=0, description="Not in the paper. How fast the object's correction from tau0 may change: squared first differences of its offset [cm] and turn (at the object's radius, cm), per frame. A tracker's error is a slowly varying bias, and contact leaves the directions along the touched faces unconstrained, where the correction would otherwise wander.")
     w_body_anchor: float = Field(1.0, description="Keeps the refined joints near tau0's (squared joint displacement [cm^2]): the keypoint fit stays the human anchor.")
     w_body_temporal: float = Field(3.0, description="Squared second differences of the refined joints' positions.")
 

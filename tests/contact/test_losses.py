@@ -66,6 +66,16 @@ def test_temporal_is_zero_at_constant_velocity_and_counts_a_jerk():
     assert float(losses.temporal(t[:2])) == 0.0
 
 
+def test_drift_is_zero_for_a_constant_correction_and_counts_each_step():
+    offset = torch.tensor([[0.02, -0.01, 0.03]]).repeat(10, 1)  # one rigid offset: a tracker's bias
+    assert float(losses.drift(offset)) == pytest.approx(0.0, abs=1e-12)
+    offset[6:, 2] += 0.01  # the correction jumps 1 cm once: one step of 1 cm^2 over 9 steps
+    assert float(losses.drift(offset, 100.0)) == pytest.approx(1.0 / 9, rel=1e-5)
+    ramp = torch.arange(5.0)[:, None] * 0.01 * torch.ones(1, 3)  # 1 cm per frame along each axis
+    assert float(losses.drift(ramp, 100.0)) == pytest.approx(3.0, rel=1e-5)
+    assert float(losses.drift(offset[:1])) == 0.0
+
+
 def test_pca_prior_and_image_plane_anchor():
     std = torch.tensor([1.0, 0.5])
     assert float(losses.pca_prior(torch.zeros(4, 2), std)) == 0.0

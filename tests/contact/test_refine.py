@@ -1,6 +1,7 @@
 """The contact stage on perturbed synthetic ground truth: the object offset by a tracker-like
 bias (2-5 cm, 5-15 degrees) and the fingers opened; refinement must cut penetration, bring the
-ground truth's contact vertices onto the object and keep the object where it was seen."""
+ground truth's contact vertices onto the object and keep the object where it was seen. The
+cylinder is the case where the correction used to wander along the held surface (``w_drift``)."""
 
 import numpy as np
 import pytest
@@ -8,8 +9,8 @@ import pytest
 from hahoi_batch.stages.contact_config import ContactConfig
 
 
-@pytest.fixture(scope="module")
-def refined():
+@pytest.fixture(scope="module", params=["lift/box", "lift/cylinder"])
+def refined(request):
     from hahoi_batch.bodies import load_body
     from hahoi_batch.stages.contact import refine_sequence
     from hahoi_batch.stages.qc import kinematic_qc
@@ -17,7 +18,8 @@ def refined():
     from hahoi_batch.synth.perturb import perturb
 
     body = load_body("anny")
-    gt = generate(SynthSpec(seed=0, motion="lift", object="box", frames=60), body)
+    motion, obj = request.param.split("/")
+    gt = generate(SynthSpec(seed=0, motion=motion, object=obj, frames=60), body)
     tau0 = perturb(gt, body, seed=1)
     tau0.qc.update(kinematic_qc(tau0.trajectories["kinematic"], tau0.mesh, body, tau0.fps))
     return body, gt, tau0, refine_sequence(tau0, body, ContactConfig(threads=1))
