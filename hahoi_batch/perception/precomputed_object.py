@@ -39,7 +39,8 @@ Object masks (:func:`load_object_masks` -> (T, H, W) bool, True = object)
   ``"labels"`` (``["person", "object"]``) beside it; the ``"object"`` channel is taken. Row t is
   frame t; T' < frames leaves the last frames all-False, T' > frames is an error.
 
-Depth maps (:func:`load_depth_maps` -> (T, H, W) float32, relative or metric depth)
+Depth maps (:func:`load_depth_maps` -> ``DepthMaps``: (T, H, W) float32, relative or metric depth,
+read a frame at a time)
 
 - an ``.npz`` file with key ``"depth"``: (T', H, W), any float dtype (our renderer writes float16
   metres, 0 = no surface);
@@ -52,6 +53,13 @@ Values are used as given (the unit is the producer's: metres, or unit-less relat
 negative and non-finite values mean "no depth" and are stored as 0. Integer .npy/.npz arrays are
 rejected (their scale is unknown: write 16-bit PNGs or floats). Missing frames are all zeros;
 T' < frames leaves the last frames zero, T' > frames is an error.
+
+Memory: an .npy stack is memory-mapped and a folder's files are read when their frame is, so
+only the frames in use are held at the video's size (a 4K float32 frame is 33 MB). An .npz
+archive is compressed and cannot be read a frame at a time: its array is held in memory as stored
+(a 10-minute 4K float16 clip is 300 GB), so give long videos as an .npy or a folder. The format,
+dtypes, shapes and frame indices are checked when loading (a folder's PNGs by their headers); a
+PNG that cannot be decoded past its header raises when its frame is read.
 
 Object poses (:func:`load_object_poses` -> (T, 4, 4) float64 camera_from_object [m], NaN = missing)
 
@@ -122,17 +130,24 @@ def _frame_files(folder: Path, suffixes: tuple[str, ...], frames: int, what: str
     return files
 
 
-def _fit(a: np.ndarray, width: int, height: int, path: Path, frame: int | None) -> np.ndarray:
-    """(h, w) array -> (height, width) by nearest-neighbour resizing (aspect ratio within 2 %).
-    ``a`` is uint8 or float32."""
-    h, w = a.shape
+def _check_aspect(h: int, w: int, width: int, height: int, path: Path, frame: int | None) -> None:
+    """An (h, w) map can be resized to (height, width): the same size or the aspect ratio within 2 %."""
     if (h, w) == (height, width):
-        return a
+        return
     where = f"frame {frame}: " if frame is not None else ""
     if h < 1 or w < 1 or abs((w / h) / (width / height) - 1.0) > ASPECT_TOLERANCE:
         raise InputError(
             f"{path}: {where}size {w} x {h} has another aspect ratio than the video's {width} x {height}"
         )
+
+
+def _fit(a: np.ndarray, width: int, height: int, path: Path, frame: int | None) -> np.ndarray:
+    """(h, w) array -> (height, width) by nearest-neighbour resizing (aspect ratio within 2 %).
+    ``a`` is uint8 or float32."""
+    h, w = a.shape
+    _check_aspect(h, w, width, height, path, frame)
+    if (h, w) == (height, width):
+        return a
     return cv2.resize(a, (width, height), interpolation=cv2.INTER_NEAREST)
 
 
@@ -143,11 +158,12 @@ def _read_image(path: Path) -> np.ndarray:
     return image
 
 
-def _load_array(path: Path, key: str | None) -> dict[str, np.ndarray] | np.ndarray:
-    """An .npy array (``key`` None) or all arrays of an .npz file, read without pickle."""
+def _load_array(path: Path, key: str | None, mmap: bool = False) -> dict[str, np.ndarray] | np.ndarray:
+    """An .npy array (``key`` None; ``mmap``: memory-mapped read-only, only its header read
+    here) or all arrays of an .npz file, read without pickle."""
     try:
         if key is None:
-            return np.load(path, allow_pickle=False)
+            return np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
         with np.load(path, allow_pickle=False) as z:
             if key not in z.files:
                 raise InputError(f"{path}: no {key!r} array in the .npz file (has {', '.join(z.files)})")
@@ -308,45 +324,158 @@ def _rle_from_string(s: str, where: str) -> np.ndarray:
 # --- depth --------------------------------------------------------------------------------------
 
 
-def load_depth_maps(path, frames: int, width: int, height: int, png_scale: float = 1000.0) -> np.ndarray:
+class DepthMaps:
+    """A video's depth maps read a frame at a time: reads like a (frames, height, width) float32
+    array where the object stage needs it. ``maps[t]`` is frame t's (height, width) depth (a new
+    array, resized to the video and cleaned: 0 = no depth), ``maps[idx]`` (an index array, list,
+    slice or bool mask) is (N, height, width), ``len(maps)`` is ``frames`` and ``np.asarray(maps)``
+    is the whole stack (small videos and tests: a 4K frame is 33 MB).
+
+    Made by :func:`load_depth_maps`, which validates the input. Sources: an .npy stack is
+    memory-mapped (``array`` is the ``np.memmap``), an .npz stack is held as stored (``array``:
+    the archive's array in its own dtype, e.g. float16; a compressed archive cannot be read a
+    frame at a time), a folder keeps its file per frame (``files``; ``array`` is None).
+    ``mapped(fn)`` is a view whose frames are ``fn(maps[t])`` (e.g. a calibration to metres).
+    """
+
+    dtype = np.dtype(np.float32)
+    ndim = 3
+
+    def __init__(self, path: Path, frames: int, width: int, height: int, array: np.ndarray | None = None,
+                 files: dict[int, Path] | None = None, png_scale: float = 1000.0, fn=None):
+        self.path = path
+        self.shape = (int(frames), int(height), int(width))
+        self.array = array  # (T', h, w) float, T' <= frames; None for a folder
+        self.files = files  # {frame index: .npy / .png file} of a folder
+        self.png_scale = float(png_scale)
+        self._fn = fn
+
+    def mapped(self, fn) -> "DepthMaps":
+        """A view of the same maps whose frame t is ``fn(self[t])``: fn maps an (H, W) float32
+        depth to an (H, W) float32 array (e.g. ``DepthCalibration.apply``)."""
+        inner = self._fn
+        frames, height, width = self.shape
+        return DepthMaps(self.path, frames, width, height, self.array, self.files, self.png_scale,
+                         fn if inner is None else (lambda d: fn(inner(d))))
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def _frame(self, t: int) -> np.ndarray:
+        """(H, W) float32 depth of frame t (0 = no depth; all 0 for a frame not given)."""
+        _, height, width = self.shape
+        if self.array is not None:
+            if t >= len(self.array):
+                return np.zeros((height, width), np.float32)
+            # asarray: the memmap's frame as a plain array (read from the file only here)
+            return _fit(_valid_depth(np.asarray(self.array[t])), width, height, self.path, t)
+        f = self.files.get(t)
+        if f is None:
+            return np.zeros((height, width), np.float32)
+        if f.suffix.lower() == ".png":  # its header was checked when loading, its pixels only now
+            image = _read_image(f)
+            _check_depth_png(f, image.dtype == np.uint16 and image.ndim == 2, f"{image.dtype} with shape {image.shape}")
+            d = image.astype(np.float32) / np.float32(self.png_scale)
+        else:
+            d = _depth_file_array(f, mmap=False)
+        return _fit(_valid_depth(d), width, height, f, t)
+
+    def __getitem__(self, key):
+        if isinstance(key, tuple):  # maps[t, rows, cols]: the frames, then the rest of the index
+            head, rest = key[0], key[1:]
+            frames = self[head]
+            return frames[rest] if frames.ndim == 2 else frames[(slice(None),) + rest]
+        if isinstance(key, (int, np.integer)):
+            t = range(len(self))[int(key)]  # negative indices; IndexError past the end
+            d = self._frame(t)
+            return d if self._fn is None else self._fn(d)
+        idx = np.arange(len(self))[key]
+        out = np.zeros((len(idx),) + self.shape[1:], np.float32)
+        for i, t in enumerate(idx):
+            out[i] = self[int(t)]
+        return out
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        out = self[np.arange(len(self))]
+        return out if dtype is None else out.astype(dtype)
+
+    def __repr__(self) -> str:
+        source = "folder" if self.array is None else type(self.array).__name__
+        return f"DepthMaps({self.path}, shape={self.shape}, {source}{', mapped' if self._fn else ''})"
+
+
+def load_depth_maps(path, frames: int, width: int, height: int, png_scale: float = 1000.0) -> DepthMaps:
     """Depth maps of a video of ``frames`` frames of ``width`` x ``height`` px from an .npz
     ("depth"), an .npy or a folder of per-frame .npy / 16-bit PNG files (module docstring).
 
     png_scale: 16-bit PNG values are divided by it (1000: millimetres -> metres).
-    Returns (frames, height, width) float32 depth in the producer's unit (metres or relative);
-    0 = no depth (also for missing frames and 0 / negative / non-finite input values).
-    Raises ``InputError`` naming the file and the problem.
+    Returns a ``DepthMaps`` (frames, height, width) float32 in the producer's unit (metres or
+    relative), read a frame at a time; 0 = no depth (also for missing frames and 0 / negative /
+    non-finite input values). Raises ``InputError`` naming the file and the problem: the format,
+    dtype, shapes and frame indices are checked here; a folder's PNG that cannot be decoded past
+    its header raises when its frame is read.
     """
     _check_size(frames, width, height)
     if not png_scale > 0:
         raise ValueError(f"png_scale must be positive, got {png_scale}")
     path = _existing(path, "depth maps")
-    out = np.zeros((frames, height, width), dtype=np.float32)
     if path.is_dir():
-        for t, f in _frame_files(path, (".npy", ".png"), frames, "depth").items():
+        files = _frame_files(path, (".npy", ".png"), frames, "depth")
+        for t, f in files.items():  # shapes and dtypes from the headers, no pixel data read
             if f.suffix.lower() == ".png":
-                image = _read_image(f)
-                if image.dtype != np.uint16 or image.ndim != 2:
-                    raise InputError(f"{f}: depth PNGs must be 16-bit single-channel, got "
-                                     f"{image.dtype} with shape {image.shape}")
-                d = image.astype(np.float32) / np.float32(png_scale)
+                h, w = _depth_png_size(f)
             else:
-                d = _float_array(_load_array(f, None), f)
-                if d.ndim != 2:
-                    raise InputError(f"{f}: per-frame depth array has shape {d.shape}, expected (height, width)")
-            out[t] = _fit(_valid_depth(d), width, height, f, t)
-        return out
+                h, w = _depth_file_array(f, mmap=True).shape
+            _check_aspect(h, w, width, height, f, t)
+        return DepthMaps(path, frames, width, height, files=files, png_scale=png_scale)
     suffix = path.suffix.lower()
     if suffix == ".npz":
         depth = _load_array(path, "depth")["depth"]
     elif suffix == ".npy":
-        depth = _load_array(path, None)
+        depth = _load_array(path, None, mmap=True)
+        if not isinstance(depth, np.ndarray):
+            raise InputError(f"{path}: not an .npy array file")
     else:
         raise InputError(f"{path}: unknown depth format (expected .npz, .npy or a folder of .npy/.png)")
     depth = _stacked(_float_array(depth, path), frames, path, "depth")
-    for t in range(depth.shape[0]):
-        out[t] = _fit(_valid_depth(depth[t]), width, height, path, t)
-    return out
+    if len(depth):
+        _check_aspect(depth.shape[1], depth.shape[2], width, height, path, 0)
+    return DepthMaps(path, frames, width, height, array=depth)
+
+
+def _depth_file_array(f: Path, mmap: bool) -> np.ndarray:
+    """The (h, w) float array of a folder's per-frame .npy file (memory-mapped: header only)."""
+    d = _float_array(_load_array(f, None, mmap=mmap), f)
+    if d.ndim != 2:
+        raise InputError(f"{f}: per-frame depth array has shape {d.shape}, expected (height, width)")
+    return d
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_COLOUR = {0: "grey", 2: "RGB", 3: "palette", 4: "grey + alpha", 6: "RGBA"}
+
+
+def _check_depth_png(f: Path, ok: bool, got: str) -> None:
+    if not ok:
+        raise InputError(f"{f}: depth PNGs must be 16-bit single-channel, got {got}")
+
+
+def _depth_png_size(f: Path) -> tuple[int, int]:
+    """(height, width) of a 16-bit grey PNG from its IHDR header (26 bytes read). A file that
+    is not a PNG by its signature is decoded whole, as cv2 reads images by their content."""
+    try:
+        with open(f, "rb") as fh:
+            head = fh.read(26)
+    except OSError as e:
+        raise InputError(f"{f}: cannot read the PNG file ({e})") from None
+    if len(head) < 26 or not head.startswith(_PNG_SIGNATURE) or head[12:16] != b"IHDR":
+        image = _read_image(f)
+        _check_depth_png(f, image.dtype == np.uint16 and image.ndim == 2, f"{image.dtype} with shape {image.shape}")
+        return image.shape
+    w, h = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    bits, colour = head[24], head[25]
+    _check_depth_png(f, bits == 16 and colour == 0, f"{bits}-bit {_PNG_COLOUR.get(colour, f'colour type {colour}')}")
+    return h, w
 
 
 def _float_array(a: np.ndarray, path: Path) -> np.ndarray:

@@ -17,7 +17,8 @@ Steps (``reconstruct_object``):
    backwards from there. Masks are held as a ``MaskStack`` (each frame's box, bit-packed and
    deflated) and the occluder as cropped, deflated depth: neither grows by W x H per frame.
 4. **depth**: ``precomputed.depth`` (MoGe-style relative maps) calibrated to the human anchor
-   (``fitting.depth``); by default none: the tracker's support prior (floor or hands) and the
+   (``fitting.depth``), read and calibrated a frame at a time (``DepthMaps``: an .npy is
+   memory-mapped, not loaded); by default none: the tracker's support prior (floor or hands) and the
    metric mesh's size place the object along the viewing ray.
 5. **poses**: ``precomputed.object_poses`` (FoundationPose-style camera_from_object), scored with
    the tracker's health; else the health-gated render-and-compare tracker
@@ -335,7 +336,8 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
         body_d = np.stack([occluder.full(t) for t in frames])
         # the body's rendered depth is the ruler, except where the object hides the body
         cal = calibrate_depth(rel[frames], body_d, person_mask=~masks[frames])
-        depth = np.stack([cal.apply(d) for d in rel])
+        # calibrated a frame at a time when read: a whole (T, H, W) stack would not fit for a long 4K video
+        depth = rel.mapped(cal.apply)
         sources["depth"] = f"precomputed ({cal.kind} scale {cal.scale:.4g} shift {cal.shift:.4g}, residual {cal.residual_m:.3f} m)"
 
     def occ(t):
@@ -622,6 +624,8 @@ def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H,
             log("object scale scores: " + ", ".join(f"{s:.2f}:{m:.3f}" for s, m in zip(scales, med)))
         return best_scale(scales, med, config.scale.refine), False
 
+    ref_depth = depth[ref]  # (N, H, W) [m], read once for the scales' alignments and the estimator
+
     def reregister(s: float) -> np.ndarray:
         tr = ObjectTracker(_scaled(mesh, s), config.tracker, device=config.device)
         out = []
@@ -635,10 +639,10 @@ def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H,
         # observed depth, then refined on mask and depth (poses tracked at the old scale lean
         # the box to make up for its wrong size)
         scaled = _scaled(mesh, s)
-        poses = _depth_aligned(scaled, poses, K[ref], E[ref], W, H, masks[ref], depth[ref], config.device)
+        poses = _depth_aligned(scaled, poses, K[ref], E[ref], W, H, masks[ref], ref_depth, config.device)
         return _refine_reference(scaled, poses, ref, masks, occ, K, E, depth, hands, config)[0]
 
-    est = estimate_scale(mesh, result.poses[ref], K[ref], E[ref], W, H, masks[ref], depth[ref], config.scale,
+    est = estimate_scale(mesh, result.poses[ref], K[ref], E[ref], W, H, masks[ref], ref_depth, config.scale,
                          reregister=reregister, device=config.device, align=align, occluders=np.stack([occ(t) for t in ref]))
     if log:
         log("object scale scores: " + ", ".join(f"{s:.2f}:{m:.3f}" for s, m in zip(est.scales, est.scores)))

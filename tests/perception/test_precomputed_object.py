@@ -279,6 +279,170 @@ def test_depth_folder_png_and_npy(tmp_path):
         load_depth_maps(tmp_path / "nowhere", T, W, H)
 
 
+def _resized(d: np.ndarray, width: int, height: int) -> np.ndarray:
+    """The whole-stack result the loader gave before it streamed: each frame cleaned, then
+    resized by nearest neighbour."""
+    return np.stack([cv2.resize(_cleaned(f), (width, height), interpolation=cv2.INTER_NEAREST) for f in d])
+
+
+def _depth_inputs(tmp_path, d: np.ndarray) -> dict:
+    """The same (T', H, W) maps as .npy (float64), .npz (float16) and a folder of per-frame .npy
+    (float32) and 16-bit PNG files (frame 1 left out: missing), with what each should read as."""
+    np.save(tmp_path / "depth.npy", d.astype(np.float64))
+    np.savez_compressed(tmp_path / "depth.npz", depth=d.astype(np.float16))
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    mm = np.round(np.nan_to_num(d[0], nan=0, posinf=0, neginf=0).clip(0) * 1000).astype(np.uint16)
+    assert cv2.imwrite(str(folder / "f0.png"), mm)
+    for t in range(2, len(d)):
+        np.save(folder / f"f{t}.npy", d[t])
+    in_folder = d.copy()
+    in_folder[0], in_folder[1] = mm.astype(np.float32) / np.float32(1000), 0
+    return {"npy": (tmp_path / "depth.npy", d.astype(np.float64)),
+            "npz": (tmp_path / "depth.npz", d.astype(np.float16)),
+            "folder": (folder, in_folder)}
+
+
+def test_depth_frames_read_one_at_a_time_equal_the_whole_stack(tmp_path):
+    """Every source, resized (x2) and not, last frame not given: each frame, index arrays and the
+    whole stack equal the frame-by-frame cleaned and resized maps exactly."""
+    d = _depth(2)[:4]
+    for name, (path, given) in _depth_inputs(tmp_path, d).items():
+        for width, height in ((W, H), (2 * W, 2 * H)):
+            want = np.zeros((T, height, width), np.float32)
+            want[:4] = _resized(given, width, height)
+            maps = load_depth_maps(path, T, width, height)
+            assert len(maps) == T and maps.shape == (T, height, width) and maps.dtype == np.float32, name
+            for t in range(T):
+                f = maps[t]
+                assert f.dtype == np.float32 and f.shape == (height, width), name
+                np.testing.assert_array_equal(f, want[t], err_msg=f"{name} frame {t}")
+            np.testing.assert_array_equal(np.asarray(maps), want, err_msg=name)
+            np.testing.assert_array_equal(maps[[3, 0, 3]], want[[3, 0, 3]], err_msg=name)
+            np.testing.assert_array_equal(maps[np.array([4, 1])], want[[4, 1]], err_msg=name)
+            np.testing.assert_array_equal(maps[1:3], want[1:3], err_msg=name)
+            np.testing.assert_array_equal(maps[-1], want[-1], err_msg=name)
+            np.testing.assert_array_equal(maps[2, 1:4, 5], want[2, 1:4, 5], err_msg=name)
+            assert maps[0, 0, 0] == 0 and maps[2, 2 * (height // H), 2 * (width // W)] > 0
+            with pytest.raises(IndexError):
+                maps[T]
+
+
+def test_depth_mapped_view_calibrates_each_frame_as_the_whole_stack_did(tmp_path):
+    """The object stage's calibrated view: frame t is cal.apply(maps[t]), exactly the stack that
+    calibrating the whole (T, H, W) array frame by frame gave."""
+    from hahoi_batch.fitting.depth import DepthCalibration
+
+    path, _ = _depth_inputs(tmp_path, _depth(3))["npy"]
+    maps = load_depth_maps(path, T, 2 * W, 2 * H)
+    whole = np.asarray(maps)
+    for cal in (DepthCalibration(0.4, 0.7, "affine", 0.0, 0), DepthCalibration(2.0, -0.5, "inverse", 0.0, 0)):
+        view = maps.mapped(cal.apply)
+        want = np.stack([cal.apply(f) for f in whole])
+        assert len(view) == T and view.shape == maps.shape
+        np.testing.assert_array_equal(view[3], want[3])
+        np.testing.assert_array_equal(view[np.array([4, 0])], want[[4, 0]])
+        np.testing.assert_array_equal(np.asarray(view), want)
+        twice = view.mapped(lambda f: 2 * f)  # views compose: the calibration first
+        np.testing.assert_array_equal(twice[1], 2 * want[1])
+    np.testing.assert_array_equal(np.asarray(maps), whole)  # the source is not changed by a view
+
+
+def test_depth_npy_is_memory_mapped_not_loaded(tmp_path):
+    """A 46 MB .npy stack is a memory map: loading it and reading its 60 frames one at a time
+    allocates a few frames' worth, not the stack (loading it whole allocates all of it)."""
+    import tracemalloc
+
+    frames, h, w = 60, 240, 320
+    rng = np.random.default_rng(0)
+    stack = np.lib.format.open_memmap(tmp_path / "long.npy", "w+", np.float64, (frames, h, w))
+    for t in range(frames):
+        stack[t] = rng.uniform(0.5, 6.0, (h, w))
+    stack.flush()
+    del stack
+    size = frames * h * w * 8
+    tracemalloc.start()
+    try:
+        maps = load_depth_maps(tmp_path / "long.npy", frames, w, h)
+        assert isinstance(maps.array, np.memmap) and maps.array.dtype == np.float64
+        total = 0.0
+        for t in range(frames):
+            total += float(maps[t].sum())
+        _, streamed = tracemalloc.get_traced_memory()
+        tracemalloc.reset_peak()
+        whole = np.load(tmp_path / "long.npy")
+        _, loaded = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert total == pytest.approx(float(whole.astype(np.float32).sum(dtype=np.float64)), rel=1e-5)
+    assert loaded >= size and streamed < size / 20, (streamed, loaded)
+
+
+def test_depth_errors_name_the_file_when_loading(tmp_path):
+    """What the headers tell is checked when loading (no frame read yet); a PNG that cannot be
+    decoded past its header raises when its frame is read, naming it."""
+    np.save(tmp_path / "long.npy", np.ones((T + 1, H, W), np.float32))
+    with pytest.raises(InputError, match=r"long\.npy.*frame index 5 outside"):
+        load_depth_maps(tmp_path / "long.npy", T, W, H)
+    np.save(tmp_path / "square.npy", np.ones((2, H, H), np.float32))
+    with pytest.raises(InputError, match=r"square\.npy: frame 0: size 12 x 12 has another aspect ratio"):
+        load_depth_maps(tmp_path / "square.npy", T, W, H)
+    np.savez(tmp_path / "int.npz", depth=np.ones((T, H, W), np.int32))
+    with pytest.raises(InputError, match=r"int\.npz.*float"):
+        load_depth_maps(tmp_path / "int.npz", T, W, H)
+    np.savez(tmp_path / "nokey.npz", other=np.ones((T, H, W), np.float32))
+    with pytest.raises(InputError, match=r"nokey\.npz.*no 'depth' array"):
+        load_depth_maps(tmp_path / "nokey.npz", T, W, H)
+    (tmp_path / "broken.npy").write_bytes(b"\x93NUMPY garbage")
+    with pytest.raises(InputError, match=r"broken\.npy.*cannot read"):
+        load_depth_maps(tmp_path / "broken.npy", T, W, H)
+    with open(tmp_path / "zipped.npy", "wb") as f:  # an archive under an .npy name
+        np.savez(f, depth=np.ones((T, H, W), np.float32))
+    with pytest.raises(InputError, match=r"zipped\.npy.*not an \.npy array"):
+        load_depth_maps(tmp_path / "zipped.npy", T, W, H)
+    (tmp_path / "depth.exr").write_bytes(b"")
+    with pytest.raises(InputError, match=r"depth\.exr.*unknown depth format"):
+        load_depth_maps(tmp_path / "depth.exr", T, W, H)
+
+    def folder(name: str, files: dict) -> object:
+        f = tmp_path / name
+        f.mkdir()
+        for file, write in files.items():
+            write(f / file)
+        return f
+
+    def png(image):
+        return lambda p: cv2.imwrite(str(p), image)
+
+    mm = np.full((H, W), 1500, np.uint16)
+    cases = [
+        ("rgb16", {"000001.png": png(np.dstack([mm] * 3))}, r"000001\.png.*16-bit single-channel, got 16-bit RGB"),
+        ("grey8", {"000002.png": png((mm // 256).astype(np.uint8))}, r"000002\.png.*16-bit single-channel, got 8-bit grey"),
+        ("pngaspect", {"000003.png": png(mm[:, :H])}, r"000003\.png: frame 3: size 12 x 12 has another aspect ratio"),
+        ("npyint", {"000001.npy": lambda p: np.save(p, np.ones((H, W), np.int16))}, r"000001\.npy.*float"),
+        ("npy3d", {"000002.npy": lambda p: np.save(p, np.ones((1, H, W), np.float32))},
+         r"000002\.npy.*shape \(1, 12, 16\), expected \(height, width\)"),
+        ("npyaspect", {"000004.npy": lambda p: np.save(p, np.ones((5, 5), np.float32))}, r"000004\.npy.*aspect ratio"),
+        ("notpng", {"000001.png": lambda p: p.write_bytes(b"not an image")}, r"000001\.png.*cannot decode"),
+        ("late", {"000009.npy": lambda p: np.save(p, np.ones((H, W), np.float32))}, r"000009\.npy.*frame index 9 outside"),
+    ]
+    for name, files, message in cases:
+        with pytest.raises(InputError, match=message):
+            load_depth_maps(folder(name, files), T, W, H)
+    # a PNG cut short after its header: found when frame 2 is read
+    truncated = tmp_path / "truncated"
+    truncated.mkdir()
+    cv2.imwrite(str(truncated / "000002.png"), np.random.default_rng(0).integers(1, 60000, (H, W)).astype(np.uint16))
+    np.save(truncated / "000000.npy", np.ones((H, W), np.float32))
+    (truncated / "000002.png").write_bytes((truncated / "000002.png").read_bytes()[:60])
+    maps = load_depth_maps(truncated, T, W, H)
+    assert maps[0].sum() == H * W and not maps[1].any()
+    with pytest.raises(InputError, match=r"000002\.png.*cannot decode"):
+        maps[2]
+    with pytest.raises(InputError, match=r"000002\.png.*cannot decode"):
+        np.asarray(maps)
+
+
 # --- poses --------------------------------------------------------------------------------------
 
 
