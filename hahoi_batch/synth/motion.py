@@ -2,9 +2,9 @@
 
 A ``*.synth.json`` spec (schema ``synth``) names a seed, a motion (``lift``, ``carry``, ``push``,
 ``sit``, ``pull``: walk backwards dragging the object) and an object (``box``, ``chair``,
-``cylinder``). ``generate`` turns it into a ``Sequence`` whose ``kinematic`` trajectory is ground
-truth: Anny body motion, the object's 6-DoF pose, per-body-part contact flags and a static pinhole
-camera.
+``cylinder``, ``cart``: pushed or pulled only). ``generate`` turns it into a ``Sequence`` whose
+``kinematic`` trajectory is ground truth: Anny body motion, the object's 6-DoF pose,
+per-body-part contact flags and a static pinhole camera.
 
 How a motion is built:
 
@@ -16,10 +16,12 @@ How a motion is built:
   the floor; the pelvis is lowered where a leg would over-stretch), arm rotations from the
   directions (elbow as a hinge of the rest pose's elbow plane), the hand orientation split into a
   forearm twist and a wrist rotation.
-* The object is a union of primitives (boxes, cylinders; a chair = seat + backrest + 4 legs),
-  sized from the body: its width is the distance between the palms at grasp time, so the palms
-  touch its sides. It rests on the floor until grasped, then moves rigidly with a frame built from
-  the two palms (or, when pushed or pulled, slides along the floor with the pelvis).
+* The object is a union of primitives (boxes, cylinders; a chair = seat + backrest + 4 legs, a
+  cart = basket + 4 wheels + 2 posts + handle bar), sized from the body: its width is the
+  distance between the palms at grasp time, so the palms touch its sides (a pushed box, chair or
+  cart is wider than the hands, their palms on its back or on the cart's handle bar). It rests
+  on the floor until grasped, then moves rigidly with a frame built from the two palms (or, when
+  pushed or pulled, slides along the floor with the pelvis).
 * Contacts are geometric: a body part touches the object when one of its (subsampled) vertices is
   within ``CONTACT_DISTANCE`` of the object surface (analytic signed distance of the primitives).
 
@@ -49,7 +51,8 @@ from hahoi_batch.structures import (
 )
 
 MOTIONS = ("lift", "carry", "push", "sit", "pull")  # generate seeds with the index: append only
-OBJECTS = ("box", "chair", "cylinder")
+OBJECTS = ("box", "chair", "cylinder", "cart")  # generate seeds with the index: append only
+CART_MOTIONS = ("push", "pull")  # a cart rolls: it is pushed or pulled, never lifted or sat on
 
 CONTACT_DISTANCE = 0.02
 """A body part is in contact when one of its vertices is within this distance [m] of the object
@@ -74,7 +77,7 @@ class SynthSpec:
 
     seed: random seed (>= 0) of every varied quantity (body shape, object size, timing, camera).
     motion: ``lift`` | ``carry`` | ``push`` | ``sit`` | ``pull``; object: ``box`` | ``chair`` |
-    ``cylinder``.
+    ``cylinder`` | ``cart`` (``push`` and ``pull`` only: ValueError otherwise).
     frames: number of frames T; fps: frame rate [1/s]; width, height: image size [pixels].
     """
 
@@ -87,14 +90,14 @@ class SynthSpec:
     height: int = 480
 
     def __post_init__(self):
-        errors = schema.json_errors("synth", dataclasses.asdict(self))
+        errors = _spec_errors(dataclasses.asdict(self))
         if errors:
             raise ValueError("invalid synthetic spec: " + "; ".join(errors))
 
     @classmethod
     def from_dict(cls, d) -> "SynthSpec":
         """Build from a parsed ``*.synth.json`` document; ValueError lists every violation."""
-        errors = schema.json_errors("synth", d)
+        errors = _spec_errors(d)
         if errors:
             raise ValueError("invalid synthetic spec: " + "; ".join(errors))
         return cls(**{**d, **({"fps": float(d["fps"])} if "fps" in d else {})})
@@ -105,6 +108,15 @@ class SynthSpec:
     @property
     def sequence_id(self) -> str:
         return f"synth-{self.motion}-{self.object}-{self.seed:06d}"
+
+
+def _spec_errors(d) -> list[str]:
+    """Schema violations of a spec document, the cart's motion rule (also in the schema) said
+    in words."""
+    errors = schema.json_errors("synth", d)
+    if isinstance(d, dict) and d.get("object") == "cart" and d.get("motion") not in CART_MOTIONS:
+        errors.append(f"a cart supports push and pull, not {d.get('motion')!r}")
+    return errors
 
 
 # --- small math helpers ----------------------------------------------------------------------
@@ -664,10 +676,10 @@ class _Part:
         return outside + np.minimum(q.max(axis=-1), 0.0)
 
 
-OBJECT_MASS = {"box": 4.0, "cylinder": 3.0, "chair": 5.0}
+OBJECT_MASS = {"box": 4.0, "cylinder": 3.0, "chair": 5.0, "cart": 8.0}
 """Ground-truth masses [kg] of the synthetic objects: a filled cardboard box, a bucket, a light
-chair. (Solid at the default density of unknown objects they would weigh 10-25 kg, more than a
-person lifts by squeezing the sides.)"""
+chair, an empty hand cart. (Solid at the default density of unknown objects they would weigh
+10-25 kg, more than a person lifts by squeezing the sides.)"""
 
 
 @dataclass
@@ -749,6 +761,42 @@ def _chair(width, depth, seat_height, seat_thickness, back_height, rng) -> _Obje
             c = [sx * (width / 2 - leg / 2), sy * (depth / 2 - leg / 2), leg_h / 2]
             parts.append(_Part("box", np.array(c), np.array([leg, leg, leg_h]) / 2))
     return _Object("chair", parts)
+
+
+def _cart(width, depth, handle_z, rng) -> _Object:
+    """Hand cart (a trolley): a deep solid basket on four caster wheels (short upright cylinders
+    at its corners, the lowest points, on the floor), two short posts rising from its rear (+y,
+    towards the body) corners to a horizontal handle bar at height ``handle_z`` (its centre)
+    across the whole width; front is -y. Sizes [m]; wheel, gap and bar sizes are drawn from
+    ``rng``. The bar's and posts' rear faces are flush with the basket's: the handle is the
+    cart's rear extreme. The basket's top is 8-12 cm below the bar, in reach of the hands: a low
+    basket half a metre below them is not what prompt-less detection, which looks next to the
+    hands, finds (the bar and posts are a few pixels thin)."""
+    wheel_r = rng.uniform(0.035, 0.05)
+    wheel_h = rng.uniform(0.07, 0.1)  # basket bottom above the floor
+    bar = rng.uniform(0.025, 0.035)  # bar and post thickness
+    bar_lo = handle_z - bar / 2
+    basket_top = bar_lo - rng.uniform(0.08, 0.12)  # posts this long between basket and bar
+    basket_h = basket_top - wheel_h
+    parts = [
+        _Part(
+            "box",
+            np.array([0, 0, wheel_h + basket_h / 2]),
+            np.array([width, depth, basket_h]) / 2,
+        )
+    ]
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            c = [sx * (width / 2 - wheel_r), sy * (depth / 2 - wheel_r), wheel_h / 2]
+            parts.append(_Part("cylinder", np.array(c), np.array([wheel_r, wheel_r, wheel_h / 2])))
+    post_h = bar_lo - basket_top
+    for sx in (-1, 1):
+        c = [sx * (width / 2 - bar / 2), depth / 2 - bar / 2, basket_top + post_h / 2]
+        parts.append(_Part("box", np.array(c), np.array([bar, bar, post_h]) / 2))
+    parts.append(
+        _Part("box", np.array([0, depth / 2 - bar / 2, handle_z]), np.array([width, bar, bar]) / 2)
+    )
+    return _Object("cart", parts)
 
 
 # --- grasping helpers ------------------------------------------------------------------------
@@ -1027,7 +1075,8 @@ def _carry(rig: _Rig, rng, kind: str, t: np.ndarray, fps: float) -> _Scene:
 
 
 def _push(rig: _Rig, rng, kind: str, t: np.ndarray, fps: float) -> _Scene:
-    """Hands on the back of an object standing on the floor; walk and slide it forward."""
+    """Hands on the back of an object standing on the floor (a cart's handle bar, at the palms'
+    height); walk and slide it forward."""
     ph = _phases(t[-1], rng, [("idle0", 0.5, True), ("walk", 2.2, True), ("idle1", 0.3, True)])
     scale = rig.leg_length / 0.8
     lean = rng.uniform(0.25, 0.4)
@@ -1079,6 +1128,13 @@ def _push(rig: _Rig, rng, kind: str, t: np.ndarray, fps: float) -> _Scene:
         across = np.abs(hand_v[:, 0] - palm_c[:, 0].mean())  # lateral offset from the axis
         reach = hand_v @ fwd + np.sqrt(np.maximum(radius**2 - across**2, 0.0))
         ahead = float(reach[across < radius].max()) - GRIP_DEPTH  # axis just clear of the hands
+    elif kind == "cart":
+        # handle bar at the palm centres' height, as long as the grip plus room on both sides;
+        # its rear face where the palms are at that height (the fingers lean forward above it)
+        obj = _cart(2 * half_spread + rng.uniform(0.16, 0.26), rng.uniform(0.5, 0.7), palm_z, rng)
+        hand_v = first.vertices[0, hands].astype(np.float64)
+        band = np.abs(hand_v[:, 2] - palm_z) < 0.02
+        ahead = float((hand_v[band] @ fwd).max()) - GRIP_DEPTH + obj.hi[1]
     else:
         seat_h = rng.uniform(0.42, 0.48) * scale
         back_h = palm_z + rng.uniform(0.04, 0.08) - seat_h
@@ -1093,8 +1149,9 @@ def _push(rig: _Rig, rng, kind: str, t: np.ndarray, fps: float) -> _Scene:
 
 def _pull(rig: _Rig, rng, kind: str, t: np.ndarray, fps: float) -> _Scene:
     """Grip an object standing on the floor ahead by its sides (a chair by the sides of its
-    backrest, which faces the body) and walk backwards a few steps, still facing it: the object
-    slides along the floor with the pelvis, the palms stay where they grip."""
+    backrest, which faces the body, a cart by the two ends of its handle bar, at the palms'
+    height) and walk backwards a few steps, still facing it: the object slides along the floor
+    with the pelvis, the palms stay where they grip."""
     ph = _phases(t[-1], rng, [("idle0", 0.5, True), ("walk", 2.2, True), ("idle1", 0.3, True)])
     scale = rig.leg_length / 0.8
     # arms reach well forward and down, out to the sides: the palms face each other on the
@@ -1130,6 +1187,10 @@ def _pull(rig: _Rig, rng, kind: str, t: np.ndarray, fps: float) -> _Scene:
     elif kind == "cylinder":
         obj = _cylinder(width / 2, palm_z + rng.uniform(0.06, 0.14))
         grip_y, limit = 0.0, 0.0  # the palms touch its widest section
+    elif kind == "cart":
+        obj = _cart(width, rng.uniform(0.45, 0.65), palm_z, rng)  # bar as long as the grip
+        handle = obj.parts[-1]  # on the +y side, towards the body
+        grip_y, limit = float(handle.centre[1]), float(handle.half[1])
     else:
         seat_h = rng.uniform(0.42, 0.48) * scale
         back_h = palm_z + rng.uniform(0.04, 0.1) - seat_h

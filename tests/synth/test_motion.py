@@ -14,6 +14,7 @@ from hahoi_batch.bodies.anny import AnnyBody
 from hahoi_batch.geometry import rotations as rot
 from hahoi_batch.structures import TRACKER_MODES, Sequence
 from hahoi_batch.synth.motion import (
+    CART_MOTIONS,
     MOTIONS,
     OBJECTS,
     SynthSpec,
@@ -21,7 +22,10 @@ from hahoi_batch.synth.motion import (
     ground_truth_vertices,
 )
 
-COMBOS = list(itertools.product(MOTIONS, OBJECTS))
+HELD = [o for o in OBJECTS if o != "cart"]  # objects that are also lifted, carried and sat on
+# every motion with every object, but a cart, which is only pushed or pulled (last: the older
+# combinations keep their place in the lists below)
+COMBOS = list(itertools.product(MOTIONS, HELD)) + [(m, "cart") for m in CART_MOTIONS]
 
 
 @pytest.fixture(scope="module")
@@ -73,6 +77,12 @@ def test_spec_from_dict_defaults_and_validation():
         SynthSpec(seed=-1, motion="lift", object="box")
     with pytest.raises(ValueError):
         SynthSpec(seed=1, motion="lift", object="box", frames=1)
+    assert SynthSpec.from_dict({"seed": 3, "motion": "pull", "object": "cart"}).object == "cart"
+    for motion in ("lift", "carry", "sit"):
+        with pytest.raises(ValueError, match="a cart supports push and pull"):
+            SynthSpec.from_dict({"seed": 3, "motion": motion, "object": "cart"})
+        with pytest.raises(ValueError, match="a cart supports push and pull"):
+            SynthSpec(seed=3, motion=motion, object="cart")
 
 
 # --- structure and determinism -----------------------------------------------------------------
@@ -177,7 +187,7 @@ def test_hands_touch_the_object(generated, body, motion, obj):
         assert contacts[:, hands].all()  # held / pushed over the whole clip
 
 
-@pytest.mark.parametrize("obj", OBJECTS)
+@pytest.mark.parametrize("obj", HELD)
 def test_held_object_moves_rigidly_with_the_hands(generated, obj):
     for motion in ("lift", "carry"):
         seq, _, _ = generated[motion, obj]
@@ -247,7 +257,46 @@ def test_pulled_object_touches_only_the_gripping_arms(generated, body, obj):
     assert worst < 0.02
 
 
-@pytest.mark.parametrize("obj", OBJECTS)
+@pytest.mark.parametrize("motion", CART_MOTIONS)
+def test_cart_rolls_on_its_wheels_held_by_its_handle(generated, body, motion):
+    """A pushed or pulled cart slides with the pelvis on its four wheels (the only parts on the
+    floor), the hands on it every frame and nothing else, the palm centres at its handle bar
+    (within the palm's thickness of it, at its height), and no deep penetration."""
+    seq, bv, ov = generated[motion, "cart"]
+    tr = seq.trajectories["kinematic"]
+    moved = tr.object.pos[:, :2] - tr.object.pos[0, :2]
+    walked = tr.body.root_pos[:, :2] - tr.body.root_pos[0, :2]
+    assert np.abs(moved - walked).max() < 1e-5 and np.linalg.norm(moved[-1]) > 0.2
+    assert rot.angle_between(tr.object.quat, tr.object.quat[:1]).max() < 1e-5
+    assert np.abs(ov[:, :, 2].min(axis=1)).max() < 0.001  # wheels on the floor [m]
+    lowest = [float(v[:, 2].min()) for v, _ in seq.mesh.hulls]  # object frame, upright
+    on_floor = np.flatnonzero(np.isclose(lowest, min(lowest), atol=1e-4))
+    assert len(on_floor) == 4  # four wheels
+    assert all(len(seq.mesh.hulls[i][0]) > 8 for i in on_floor)  # cylinders, not boxes
+    hands = [_part(body, "left_hand"), _part(body, "right_hand")]
+    others = np.setdiff1d(np.arange(len(body.contact_parts)), hands)
+    assert tr.contacts[:, hands].all() and not tr.contacts[:, others].any()
+
+    # the handle: the highest part, a bar across the cart at its rear (+y, towards the body)
+    v = seq.mesh.hulls[int(np.argmax([h[0][:, 2].max() for h in seq.mesh.hulls]))][0]
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    assert hi[0] - lo[0] > 0.3 and (hi - lo)[1:].max() < 0.04
+    assert abs(hi[1] - seq.mesh.vertices[:, 1].max()) < 1e-6
+    palms = tr.body.hand_pos[:, :, [0, 5, 9, 13, 17]].mean(axis=2)  # (T, 2, 3)
+    local = rot.rotate(rot.conjugate(tr.object.quat)[:, None], palms - tr.object.pos[:, None])
+    q = np.abs(local - (lo + hi) / 2) - (hi - lo) / 2
+    to_bar = np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
+    assert to_bar.max() < 0.03  # palm centres a palm's thickness from the bar [m]
+    assert np.abs(local[..., 2] - (lo[2] + hi[2]) / 2).max() < 0.01  # at its height
+    assert np.abs(local - local[0]).max() < 0.01  # the palms keep their place on it
+    worst = 0.0
+    for f in range(0, tr.num_frames, 3):
+        pts = rot.rotate(rot.conjugate(tr.object.quat[f]), bv[f, ::5] - tr.object.pos[f])
+        worst = max(worst, float(_hull_depth(seq, pts).max()))
+    assert worst < 0.01
+
+
+@pytest.mark.parametrize("obj", HELD)
 def test_sit_ends_on_the_seat(generated, body, obj):
     seq, _, _ = generated["sit", obj]
     tr = seq.trajectories["kinematic"]
@@ -299,7 +348,7 @@ def test_object_meshes(generated):
         assert mesh.is_watertight
         assert np.abs(mesh.center_mass).max() < 1e-3  # canonical frame at the centre of mass
         assert 0.2 < np.ptp(seq.mesh.vertices[:, 0]) < 1.0
-        assert len(seq.mesh.hulls) == (6 if obj == "chair" else 1)
+        assert len(seq.mesh.hulls) == {"chair": 6, "cart": 8}.get(obj, 1)
         for v, f in seq.mesh.hulls:
             assert len(v) <= 64 and trimesh.Trimesh(v, f).is_convex
 
