@@ -60,6 +60,17 @@ def _hull_depth(seq: Sequence, points_local: np.ndarray) -> np.ndarray:
     return depth
 
 
+def _deepest(seq: Sequence, body_vertices: np.ndarray, columns=slice(None, None, 5)) -> float:
+    """Deepest penetration [m] of the body vertices (T, V, 3) (``columns`` of them) into the
+    object over every third frame of the kinematic trajectory."""
+    tr = seq.trajectories["kinematic"]
+    worst = 0.0
+    for f in range(0, tr.num_frames, 3):
+        local = rot.rotate(rot.conjugate(tr.object.quat[f]), body_vertices[f, columns] - tr.object.pos[f])
+        worst = max(worst, float(_hull_depth(seq, local).max()))
+    return worst
+
+
 # --- spec --------------------------------------------------------------------------------------
 
 
@@ -250,11 +261,7 @@ def test_pulled_object_touches_only_the_gripping_arms(generated, body, obj):
     arms = [_part(body, p) for p in ("left_hand", "right_hand", "left_forearm", "right_forearm")]
     others = np.setdiff1d(np.arange(len(body.contact_parts)), arms)
     assert tr.contacts[:, arms[:2]].all() and not tr.contacts[:, others].any()
-    worst = 0.0
-    for f in range(0, tr.num_frames, 3):
-        local = rot.rotate(rot.conjugate(tr.object.quat[f]), bv[f, ::5] - tr.object.pos[f])
-        worst = max(worst, float(_hull_depth(seq, local).max()))
-    assert worst < 0.02
+    assert _deepest(seq, bv) < 0.02
 
 
 @pytest.mark.parametrize("motion", CART_MOTIONS)
@@ -289,11 +296,7 @@ def test_cart_rolls_on_its_wheels_held_by_its_handle(generated, body, motion):
     assert to_bar.max() < 0.03  # palm centres a palm's thickness from the bar [m]
     assert np.abs(local[..., 2] - (lo[2] + hi[2]) / 2).max() < 0.01  # at its height
     assert np.abs(local - local[0]).max() < 0.01  # the palms keep their place on it
-    worst = 0.0
-    for f in range(0, tr.num_frames, 3):
-        pts = rot.rotate(rot.conjugate(tr.object.quat[f]), bv[f, ::5] - tr.object.pos[f])
-        worst = max(worst, float(_hull_depth(seq, pts).max()))
-    assert worst < 0.01
+    assert _deepest(seq, bv) < 0.01
 
 
 @pytest.mark.parametrize("obj", HELD)
@@ -316,11 +319,7 @@ def test_little_interpenetration(generated, motion, obj):
     seq, bv, _ = generated[motion, obj]
     tr = seq.trajectories["kinematic"]
     sample = np.arange(0, bv.shape[1], 5)
-    worst = 0.0
-    for f in range(0, tr.num_frames, 3):
-        local = rot.rotate(rot.conjugate(tr.object.quat[f]), bv[f, sample] - tr.object.pos[f])
-        worst = max(worst, float(_hull_depth(seq, local).max()))
-    assert worst < 0.04
+    assert _deepest(seq, bv, sample) < 0.04
 
 
 @pytest.mark.parametrize("motion,obj", COMBOS)
