@@ -373,8 +373,7 @@ class DepthMaps:
         if f is None:
             return np.zeros((height, width), np.float32)
         if f.suffix.lower() == ".png":  # its header was checked when loading, its pixels only now
-            image = _read_image(f)
-            _check_depth_png(f, image.dtype == np.uint16 and image.ndim == 2, f"{image.dtype} with shape {image.shape}")
+            image = _read_depth_png(f)
             d = image.astype(np.float32) / np.float32(self.png_scale)
         else:
             d = _depth_file_array(f, mmap=False)
@@ -460,6 +459,13 @@ def _check_depth_png(f: Path, ok: bool, got: str) -> None:
         raise InputError(f"{f}: depth PNGs must be 16-bit single-channel, got {got}")
 
 
+def _read_depth_png(f: Path) -> np.ndarray:
+    """A depth PNG's pixels, decoded whole: (h, w) uint16."""
+    image = _read_image(f)
+    _check_depth_png(f, image.dtype == np.uint16 and image.ndim == 2, f"{image.dtype} with shape {image.shape}")
+    return image
+
+
 def _depth_png_size(f: Path) -> tuple[int, int]:
     """(height, width) of a 16-bit grey PNG from its IHDR header (26 bytes read). A file that
     is not a PNG by its signature is decoded whole, as cv2 reads images by their content."""
@@ -469,9 +475,7 @@ def _depth_png_size(f: Path) -> tuple[int, int]:
     except OSError as e:
         raise InputError(f"{f}: cannot read the PNG file ({e})") from None
     if len(head) < 26 or not head.startswith(_PNG_SIGNATURE) or head[12:16] != b"IHDR":
-        image = _read_image(f)
-        _check_depth_png(f, image.dtype == np.uint16 and image.ndim == 2, f"{image.dtype} with shape {image.shape}")
-        return image.shape
+        return _read_depth_png(f).shape
     w, h = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
     bits, colour = head[24], head[25]
     _check_depth_png(f, bits == 16 and colour == 0, f"{bits}-bit {_PNG_COLOUR.get(colour, f'colour type {colour}')}")
