@@ -625,13 +625,14 @@ def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H,
         return best_scale(scales, med, config.scale.refine), False
 
     ref_depth = depth[ref]  # (N, H, W) [m], read once for the scales' alignments and the estimator
+    at_ref = dict(zip((int(t) for t in ref), ref_depth))  # frame -> (H, W): each scale's re-registration and refinement reads these
 
     def reregister(s: float) -> np.ndarray:
         tr = ObjectTracker(_scaled(mesh, s), config.tracker, device=config.device)
         out = []
         for t in ref:
             tr.set_hands(hands[t])
-            out.append(tr.register(masks[t], K[t], E[t], occ(t), depth[t], float(depth_hint[t]), prior=result.poses[t])[0])
+            out.append(tr.register(masks[t], K[t], E[t], occ(t), at_ref[int(t)], float(depth_hint[t]), prior=result.poses[t])[0])
         return np.stack(out)
 
     def align(s: float, poses: np.ndarray) -> np.ndarray:
@@ -640,7 +641,7 @@ def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H,
         # the box to make up for its wrong size)
         scaled = _scaled(mesh, s)
         poses = _depth_aligned(scaled, poses, K[ref], E[ref], W, H, masks[ref], ref_depth, config.device)
-        return _refine_reference(scaled, poses, ref, masks, occ, K, E, depth, hands, config)[0]
+        return _refine_reference(scaled, poses, ref, masks, occ, K, E, at_ref, hands, config)[0]
 
     est = estimate_scale(mesh, result.poses[ref], K[ref], E[ref], W, H, masks[ref], ref_depth, config.scale,
                          reregister=reregister, device=config.device, align=align, occluders=np.stack([occ(t) for t in ref]))
@@ -651,7 +652,7 @@ def _estimate_scale(mesh, result: TrackResult, masks, occluder, occ, K, E, W, H,
 
 def _refine_reference(mesh, poses, ref, masks, occ, K, E, depth, hands, config: ObjectConfig):
     """Poses (N, 7) of the reference frames ``ref`` refined with ``mesh`` (``scale.pose_rounds`` tracker rounds, on
-    mask and depth when given) -> (refined poses (N, 7), scores (N,): health minus the floor and
+    mask and ``depth`` when given: indexable by frame, (H, W) [m]) -> (refined poses (N, 7), scores (N,): health minus the floor and
     support terms). With depth each also starts from turned copies of its pose (the cube group's
     24 turns and the register's upright grid, each moved to meet the depth map): a mesh of the
     wrong size was tracked showing whichever face best makes up for it (a 0.8x near-cube turned a
