@@ -16,6 +16,7 @@ class CameraMotionConfig(Strict):
     min_distance: int = Field(8, ge=1, description="Minimum distance between corners [px of the working image].")
     mask_dilation: float = Field(0.05, ge=0, description="Person mask grown by this share of the image height before features are taken.")
     ransac_px: float = Field(1.5, gt=0, description="RANSAC reprojection threshold [px of the working image].")
+    ransac_samples: int = Field(100, ge=1, description="RANSAC hypotheses (two-point samples of the rotation) per frame.")
     max_side: int = Field(640, ge=64, description="Frames are tracked at most this large (longest side) [px].")
     redetect_every: int = Field(10, ge=1, description="Corners are detected afresh at least this often [frames]; in between the inlier tracks carry on (1: every frame).")
     min_track_share: float = Field(0.5, ge=0, le=1, description="Fewer carried tracks than this share of the corners last detected: corners are detected afresh.")

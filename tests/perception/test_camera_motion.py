@@ -65,3 +65,22 @@ def test_static_camera_stays_identity_and_blank_frames_do_not_fail():
     cm.update(np.zeros_like(scene))  # no texture: the pair is counted as failed, rotation kept
     assert rotation_angles_deg(cm.rotations()).max() < 0.01
     assert cm.failed_pairs == 1
+
+
+def test_a_slow_object_the_mask_missed_does_not_turn_a_static_camera():
+    """A textured patch sliding under a pixel a frame (a pushed cart outside the person mask) is an
+    inlier of every frame pair; fitted pair by pair its motion biased each rotation the same way
+    (about 1 degree over such a clip). Fitted against the keyframe, its tracks are dropped."""
+    rng = np.random.default_rng(2)
+    scene = _scene(rng)
+    big = _scene(np.random.default_rng(3))[:160, :400]  # textured like the background, a tenth of its area
+    cm = CameraMotion(K)
+    T = 60
+    for t in range(T):
+        frame = scene.copy()
+        x = 0.6 * t  # sub-pixel steps, drawn with a sub-pixel shift
+        shifted = cv2.warpAffine(big, np.float32([[1, 0, x], [0, 1, 0]]), (400, 160), borderMode=cv2.BORDER_REFLECT)
+        frame[280:440, 120:320] = shifted[:, 100:300]
+        cm.update(frame)
+    assert cm.failed_pairs == 0
+    assert rotation_angles_deg(cm.rotations()).max() < 0.1

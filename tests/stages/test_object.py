@@ -198,8 +198,7 @@ def test_no_prompt_finds_a_lifted_pushed_or_pulled_object(tmp_path, anny, motion
     leaves out; only a shadow keeps the texture it darkens), a chair pulled by its backrest, a
     cart pushed by its handle bar and pulled by the bar's ends (seeds 3 and 0: at seed 2 the cart
     moves almost along the view axis and the hands move 6 / 3 px in the whole clip, less than
-    detection's ``min_hand_motion``; pulled at seeds 1 and 3, the human stage finds the static
-    camera moving). The
+    detection's ``min_hand_motion``). The
     human comes from the human stage (MediaPipe + fit), whose visible-person masks release the body
     pixels the object covers, and whose static camera lets detection compare frames directly."""
     from hahoi_batch.stages.human import HumanConfig, reconstruct_human
