@@ -30,6 +30,15 @@ unconstrained. Without the term, the correction wandered along those faces from 
 on the perturbed lift of a cylinder the object's depth error went from -4.7 cm in tau0 to +5.7
 and -5.8 cm within one clip.
 
+Three more departures from the paper, each for tau0's fingers, the least reliable part of the
+hand estimate (left open they sit centimetres inside the object). Stages 1 and 2 move only the
+object, so they leave the fingers out of contact and penetration (``fingers``): on a 300-frame
+lift of a box the fingers' penetration alone pushed the object 11 cm along the ray, away from the
+truth. Stage 3 moves the hand-pose coefficients at stage 4's rate (``lr_hand``): at the arms'
+rate the fingers hardly moved, and their penetration was resolved by pushing the object instead.
+And the penetration term's vertex budget is shared by the body regions in turn: deepest first
+over the whole body, open fingers took every place and left palms, forearms and thighs out.
+
 On a GPU (``config.device``) the per-frame work outside the stages runs there too: the body's
 vertices are skinned there (``contact.posed``) and the penetration band is queried there in one
 batch; on the CPU the numpy versions run, which are faster there.
@@ -80,20 +89,38 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def _band(body, traj: Trajectory, sdf, band: float, limit: int, device="cpu", chunk: int = 128) -> tuple[np.ndarray, np.ndarray]:
+def _band(body, traj: Trajectory, sdf, band: float, limit: int, groups: np.ndarray | None = None, device="cpu",
+          chunk: int = 128) -> tuple[np.ndarray, np.ndarray]:
     """The penetration term's body vertices and the frames it looks at them in: (vertices (N,)
-    within ``band`` [m] of the object in some tau0 frame, at most ``limit``, the deepest first;
+    within ``band`` [m] of the object in some tau0 frame, at most ``limit`` chosen by ``_choose``;
     pairs (P, 2) of (frame, index into vertices) where the vertex lies within ``band`` in that
     frame). A vertex far from the object in a frame cannot reach it within the few centimetres a
     refinement moves, so those frames are left out of its term. Every vertex of every frame is
     posed and queried on ``device`` (float64 queries, float32 distances as ``_band_reference``);
     on the CPU the numpy reference is faster and runs instead."""
     if torch.device(device).type == "cpu":
-        return _band_reference(body, traj, sdf, band, limit)
-    return _band_torch(body, traj, sdf, band, limit, device, chunk)
+        return _band_reference(body, traj, sdf, band, limit, groups)
+    return _band_torch(body, traj, sdf, band, limit, groups, device, chunk)
 
 
-def _band_torch(body, traj: Trajectory, sdf, band: float, limit: int, device, chunk: int = 128) -> tuple[np.ndarray, np.ndarray]:
+def _choose(nearest: np.ndarray, band: float, limit: int, groups: np.ndarray | None) -> np.ndarray:
+    """(N,) sorted vertex indices: those whose ``nearest`` (V,) signed distance [m] is below
+    ``band``, at most ``limit``, the deepest first within each of the vertices' ``groups`` (V,)
+    int (body regions) and the groups taking turns: the first of every group, then the second
+    ... . A hand's open fingers lie deepest and number in the thousands; deepest first over the
+    whole body, they took every place and left the palms, forearms and thighs out of the term."""
+    near = np.flatnonzero(nearest < band)
+    order = near[np.argsort(nearest[near], kind="stable")]  # deepest first
+    if groups is not None and len(order) > limit:
+        g = np.asarray(groups)[order]
+        rank = np.empty(len(order), np.int64)  # place of each vertex within its group
+        for k in np.unique(g):
+            rank[g == k] = np.arange(int((g == k).sum()))
+        order = order[np.lexsort((np.arange(len(order)), rank))]  # by rank, then depth
+    return np.sort(order[:limit])
+
+
+def _band_torch(body, traj: Trajectory, sdf, band: float, limit: int, groups, device, chunk: int = 128) -> tuple[np.ndarray, np.ndarray]:
     """``_band`` on a torch device, ``chunk`` frames at a time."""
     b, T = traj.body, traj.num_frames
     dist = None
@@ -104,14 +131,12 @@ def _band_torch(body, traj: Trajectory, sdf, band: float, limit: int, device, ch
         if dist is None:
             dist = torch.empty((T, d.shape[1]), dtype=torch.float32, device=device)  # (T, V) [m]
         dist[sl] = d
-    nearest = dist.min(0).values.cpu().numpy()
-    near = np.flatnonzero(nearest < band)
-    ids = np.sort(near[np.argsort(nearest[near], kind="stable")[:limit]])
+    ids = _choose(dist.min(0).values.cpu().numpy(), band, limit, groups)
     t, k = torch.nonzero(dist[:, torch.as_tensor(ids, device=device)] < band, as_tuple=True)
     return ids, np.stack([t.cpu().numpy(), k.cpu().numpy()], 1)
 
 
-def _band_reference(body, traj: Trajectory, sdf, band: float, limit: int) -> tuple[np.ndarray, np.ndarray]:
+def _band_reference(body, traj: Trajectory, sdf, band: float, limit: int, groups=None) -> tuple[np.ndarray, np.ndarray]:
     """``_band`` in numpy, 32 frames at a time through the body model (the plain version ``_band`` replaces)."""
     b = traj.body
     T = traj.num_frames
@@ -121,9 +146,7 @@ def _band_reference(body, traj: Trajectory, sdf, band: float, limit: int) -> tup
         v = body.forward(b.shape, b.root_pos[sl], b.joint_rot[sl], with_vertices=True).vertices
         dist.append(sdf.query_reference(to_object_frame(v, traj, sl)).astype(np.float32))
     dist = np.concatenate(dist)  # (T, V)
-    nearest = dist.min(0)
-    near = np.flatnonzero(nearest < band)
-    ids = np.sort(near[np.argsort(nearest[near], kind="stable")[:limit]])
+    ids = _choose(dist.min(0), band, limit, groups)
     t, k = np.nonzero(dist[:, ids] < band)
     return ids, np.stack([t, k], 1)
 
@@ -162,7 +185,10 @@ class _Scene:
         regions = body_regions(body)
         hands = np.concatenate([regions[r][:: max(1, len(regions[r]) // 80)] for r in HAND_REGIONS if r in regions])
         contact = np.concatenate([s.body_vertices for s in proposals.segments]) if proposals.segments else np.zeros(0, np.int64)
-        band, pairs = _band(body, traj, sdf, config.penetration_band_m, config.penetration_vertices, device)
+        groups = np.full(len(body.part_of_vertex()), -1, np.int64)  # body regions; -1: none
+        for k, r in enumerate(regions):
+            groups[regions[r]] = k
+        band, pairs = _band(body, traj, sdf, config.penetration_band_m, config.penetration_vertices, groups, device)
         ids = np.unique(np.concatenate([band, hands, contact]).astype(np.int64))
         self.ids = ids
         col = {int(v): k for k, v in enumerate(ids)}
@@ -191,6 +217,34 @@ class _Scene:
         for s in proposals.segments:
             cols = torch.as_tensor([col[int(v)] for v in s.body_vertices], dtype=torch.long, device=device)
             self.segments.append((slice(s.start, s.end), cols, t(s.object_points)))
+
+        # Stages 1 and 2 move only the object, so tau0's fingers there are fixed evidence, and the
+        # least reliable there is: fingers left open or clenched sit centimetres inside or off the
+        # object, and their penetration alone pushed it along the ray by more than tau0's error.
+        # Without ``fingers`` those stages see the segments' other vertices, the object points
+        # nearest to them, and the penetration of everything but the fingers.
+        finger_ids = np.concatenate([regions[r] for r in ("left_fingers", "right_fingers") if r in regions] or [np.zeros(0, np.int64)])
+        is_finger = np.isin(ids, finger_ids)
+        self.rigid_segments = [seg for seg in (self._without(seg, is_finger) for seg in self.segments) if seg is not None]
+        rigid = torch.as_tensor(~is_finger[band_cols[pairs[:, 1]]], device=device)
+        self.rigid_pen_frames, self.rigid_pen_cols = self.pen_frames[rigid], self.pen_cols[rigid]
+
+    def _without(self, segment, is_finger: np.ndarray):
+        """A segment (frames, vertex columns, object points) without its finger columns and the
+        object points nearest to them at tau0 (over up to 8 of its frames); None when only
+        fingers are left out of it."""
+        sl, cols, pts = segment
+        finger = torch.as_tensor(is_finger, device=cols.device)[cols]
+        if not bool(finger.any()):
+            return segment
+        if bool(finger.all()):
+            return None
+        frames = np.unique(np.linspace(sl.start, sl.stop - 1, min(8, sl.stop - sl.start)).round().astype(int))
+        f = torch.as_tensor(frames, device=cols.device)
+        local = torch.bmm(self.v0[f][:, cols] - self.p0[f, None], self.R0[f])  # (F, C, 3) object frame
+        nearest = torch.cdist(pts, local.reshape(-1, 3)).argmin(1) % len(cols)  # (M,) column of each point's nearest vertex
+        keep = ~finger[nearest]
+        return sl, cols[~finger], pts[keep] if bool(keep.any()) else pts
 
     def pose_from(self, track, arms: bool) -> None:
         """Pose the vertex table from ``track`` (a ``BodyTrack``) with the free joints: the arms
@@ -258,9 +312,9 @@ class _Scene:
         d = self.sdf.query(torch.bmm(v[:, cols] - p[:, None], R))
         return (v.new_zeros(v.shape[:2]) if base is None else base).index_copy(1, cols, d)
 
-    def contact_nn(self, v, p, R) -> torch.Tensor:
+    def contact_nn(self, v, p, R, segments=None) -> torch.Tensor:
         total = v.new_zeros(())
-        for sl, cols, pts in self.segments:
+        for sl, cols, pts in self.segments if segments is None else segments:
             obj = _to_world(pts, p[sl], R[sl])
             total = total + losses.chamfer_contact(v[sl][:, cols], obj)
         return total
@@ -279,10 +333,11 @@ class _Scene:
             total = total + losses.coverage(obj, v[sl][:, self.hand_cols])
         return total
 
-    def penetration(self, d: torch.Tensor) -> torch.Tensor:
+    def penetration(self, d: torch.Tensor, rigid: bool = False) -> torch.Tensor:
         """Sum over the (frame, vertex) pairs of max(0, -sdf)^2 per frame, averaged over frames [cm^2];
-        d: ``signed`` (T, N)."""
-        return losses.penetration(d[self.pen_frames, self.pen_cols][None]) * (1.0 / self.num_frames)
+        d: ``signed`` (T, N); ``rigid``: the pairs of stages 1 and 2 without ``fingers``."""
+        frames, cols = (self.rigid_pen_frames, self.rigid_pen_cols) if rigid else (self.pen_frames, self.pen_cols)
+        return losses.penetration(d[frames, cols][None]) * (1.0 / self.num_frames)
 
     def drift(self, trans: torch.Tensor, omega: torch.Tensor | None = None) -> torch.Tensor:
         """How fast the object's correction changes [cm^2 per frame^2]: its offsets (T, 3) [m] and
@@ -341,7 +396,8 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
 
     def stage1():
         p = scene.p0 + (scene.reach * depth)[:, None] * scene.ray
-        return (c.w_contact * scene.contact_nn(v_fixed, p, R_fixed) + c.w_penetration * scene.penetration(scene.signed(v_fixed, p, R_fixed, scene.band_cols))
+        return (c.w_contact * scene.contact_nn(v_fixed, p, R_fixed, None if c.fingers else scene.rigid_segments)
+                + c.w_penetration * scene.penetration(scene.signed(v_fixed, p, R_fixed, scene.band_cols), rigid=not c.fingers)
                 + c.w_temporal * losses.temporal(p, CM) + c.w_drift * scene.drift(depth[:, None]))
 
     _adam([{"params": [depth], "lr": c.lr}], c.iterations, stage1, "depth", report)
@@ -353,7 +409,8 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
 
     def stage2():
         p, R = scene.pose(trans, omega)
-        return (c.w_contact * scene.contact_nn(v_fixed, p, R) + c.w_penetration * scene.penetration(scene.signed(v_fixed, p, R, scene.band_cols))
+        return (c.w_contact * scene.contact_nn(v_fixed, p, R, None if c.fingers else scene.rigid_segments)
+                + c.w_penetration * scene.penetration(scene.signed(v_fixed, p, R, scene.band_cols), rigid=not c.fingers)
                 + c.w_temporal_trans * losses.temporal(p, CM) + c.w_temporal_rot * losses.temporal(R) + c.w_anchor * scene.anchor(p, R)
                 + c.w_drift * scene.drift(trans, omega))
 
@@ -376,7 +433,7 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
                 + c.w_drift * scene.drift(trans, omega) + c.w_body_anchor * losses.CM2 * ((jw - j0) ** 2).sum(-1).mean() + c.w_body_temporal * losses.temporal(jw, CM))
 
     _adam([{"params": [trans], "lr": c.lr_trans}, {"params": [omega], "lr": c.lr_rot},
-           {"params": [arm_aa, wrist_aa, *coeffs], "lr": c.lr_body}], c.iterations, stage3, "joint", report)
+           {"params": [arm_aa, wrist_aa], "lr": c.lr_body}, {"params": coeffs, "lr": c.lr_hand}], c.iterations, stage3, "joint", report)
 
     # 4. hands and wrists, the object fixed: re-posed from stage 3's body, so only the hands move.
     c = config.hands

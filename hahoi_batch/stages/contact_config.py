@@ -34,6 +34,7 @@ class DepthStageConfig(Strict):
     w_penetration: float = 20.0
     w_temporal: float = 3.0
     w_drift: float = Field(100.0, ge=0, description="Not in the paper. How fast the object's correction from tau0 may change: squared first differences of its offset [cm] and turn (at the object's radius, cm), per frame. A tracker's error is a slowly varying bias, and contact leaves the directions along the touched faces unconstrained, where the correction would otherwise wander.")
+    fingers: bool = Field(False, description="Not in the paper. tau0's finger vertices enter this stage's contact and penetration terms; off, the stage sees the other contact vertices, the object points nearest them and the penetration of all but the fingers. The object is the only thing that moves here, and fingers left open or clenched by the hand estimate would push it.")
 
 
 class ObjectStageConfig(Strict):
@@ -48,13 +49,15 @@ class ObjectStageConfig(Strict):
     w_temporal_rot: float = 2.0
     w_anchor: float = Field(1.0, description="Keeps the object where the video saw it: squared image-plane displacement of its points (depth is free).")
     w_drift: float = Field(100.0, ge=0, description="Not in the paper. How fast the object's correction from tau0 may change: squared first differences of its offset [cm] and turn (at the object's radius, cm), per frame. A tracker's error is a slowly varying bias, and contact leaves the directions along the touched faces unconstrained, where the correction would otherwise wander.")
+    fingers: bool = Field(False, description="Not in the paper. tau0's finger vertices enter this stage's contact and penetration terms; off, the stage sees the other contact vertices, the object points nearest them and the penetration of all but the fingers. The object is the only thing that moves here, and fingers left open or clenched by the hand estimate would push it.")
 
 
 class JointStageConfig(Strict):
     """Stage 3: object pose, hand pose and the arms' joints together (SDF contact from here on)."""
 
     iterations: int = 300
-    lr_body: float = 0.0005
+    lr_body: float = Field(0.0005, description="Arm and wrist rotations [rad].")
+    lr_hand: float = Field(0.01, description="Not in the paper's table (whose body rate is the arms'): the hand-pose PCA coefficients, at stage 4's rate. At the body's rate the fingers hardly move in this stage, and tau0's open fingers push the object away instead of closing on it.")
     lr_trans: float = 0.003
     lr_rot: float = 0.001
     w_contact: float = 50.0
@@ -95,7 +98,7 @@ class ContactConfig(StageConfig):
     sdf_cells: int = Field(64, ge=8, le=256, description="Cells of the object's signed-distance grid along its longest side.")
     sdf_margin_m: float = Field(0.10, ge=0, description="The grid covers the object's box grown by this [m].")
     penetration_band_m: float = Field(0.03, gt=0, description="Body vertices within this of the object in some tau0 frame enter the penetration term [m].")
-    penetration_vertices: int = Field(800, ge=16, description="At most this many of them: the deepest (smallest signed distance over the clip) first.")
+    penetration_vertices: int = Field(800, ge=16, description="At most this many of them: the deepest (smallest signed distance over the clip) first within each body region, the regions taking turns (open fingers would otherwise take every place).")
     blend_frames: int = Field(10, ge=0, description="The object's refined pose fades back to tau0's over this many frames before and after each segment [frames]; frames farther from every segment keep tau0's pose.")
     device: str = Field("cpu", description="torch device ('cpu', 'cuda', 'cuda:1'); 'cuda' falls back to the CPU with a warning when no GPU is visible.")
     threads: int | None = Field(None, ge=1, description="torch threads (None: torch's default).")

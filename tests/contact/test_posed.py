@@ -66,11 +66,25 @@ def test_penetration_band_on_torch_matches_numpy(lift):
     from hahoi_batch.contact.optimize import _band_reference, _band_torch
 
     body, traj, _, sdf = lift
-    ids, pairs = _band_reference(body, traj, sdf, 0.03, 300)
-    ids_t, pairs_t = _band_torch(DeviceBody(body, "cpu"), traj, sdf, 0.03, 300, "cpu", chunk=16)
-    assert len(ids) and len(pairs)
-    np.testing.assert_array_equal(ids, ids_t)
-    np.testing.assert_array_equal(pairs, pairs_t)
+    groups = np.arange(len(body.part_of_vertex())) % 3
+    for g in (None, groups):
+        ids, pairs = _band_reference(body, traj, sdf, 0.03, 300, g)
+        ids_t, pairs_t = _band_torch(DeviceBody(body, "cpu"), traj, sdf, 0.03, 300, g, "cpu", chunk=16)
+        assert len(ids) and len(pairs)
+        np.testing.assert_array_equal(ids, ids_t)
+        np.testing.assert_array_equal(pairs, pairs_t)
+
+
+def test_penetration_band_gives_every_region_its_turn():
+    """Deepest first within each region, the regions taking turns: a region of many deep vertices
+    (open fingers) does not take every place from a shallower one (the palm)."""
+    from hahoi_batch.contact.optimize import _choose
+
+    nearest = np.array([-0.05, -0.04, -0.03, -0.02, 0.01, 0.02, 0.5, -0.01])  # [m]
+    groups = np.array([0, 0, 0, 0, 1, 1, 1, 0])
+    assert _choose(nearest, 0.03, 4, None).tolist() == [0, 1, 2, 3]  # deepest over the whole body
+    assert _choose(nearest, 0.03, 4, groups).tolist() == [0, 1, 4, 5]  # two of each; vertex 6 is out of the band
+    assert _choose(nearest, 0.03, 100, groups).tolist() == [0, 1, 2, 3, 4, 5, 7]  # under the limit: every vertex in the band
 
 
 def test_contact_distance_matches_the_reference(lift):

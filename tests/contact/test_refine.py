@@ -59,3 +59,30 @@ def test_object_chamfer_no_worse_than_tau0(refined):
     kin = evaluate_sequences(seq, gt, body, kind="kinematic", samples=2000)
     assert kin.cd_o <= coarse.cd_o * 1.05
     assert kin.pen < coarse.pen / 5
+
+
+
+@pytest.mark.slow
+def test_a_long_lift_meets_the_three_criteria():
+    """300 frames of a perturbed lift of a box (a long hold), all four stages: Pen down five-fold,
+    the ground truth's contacts within 1 cm, CD-o no worse than tau0's plus 5%. Here tau0's error
+    lies the other way along the viewing ray than at 60 frames, and the open fingers' penetration
+    used to push the object further off (CD-o 5.3 -> 7.7 cm) before the rigid stages left the
+    fingers out and stage 3 closed them at the hand rate (``fingers``, ``lr_hand``)."""
+    from hahoi_batch.bodies import load_body
+    from hahoi_batch.contact.metrics import contact_distance_cm, ground_truth_contacts
+    from hahoi_batch.evaluate import evaluate_sequences
+    from hahoi_batch.stages.contact import refine_sequence
+    from hahoi_batch.synth.motion import SynthSpec, generate
+    from hahoi_batch.synth.perturb import perturb
+
+    body = load_body("anny")
+    gt = generate(SynthSpec(seed=0, motion="lift", object="box", frames=300), body)
+    tau0 = perturb(gt, body, seed=1)
+    seq = refine_sequence(tau0, body, ContactConfig(threads=1))
+    coarse = evaluate_sequences(seq, gt, body, kind="coarse", samples=2000)
+    kin = evaluate_sequences(seq, gt, body, kind="kinematic", samples=2000)
+    assert kin.pen < coarse.pen / 5
+    assert kin.cd_o <= coarse.cd_o * 1.05, (coarse.cd_o, kin.cd_o)
+    contacts = ground_truth_contacts(body, gt.trajectories["kinematic"], gt.mesh)
+    assert contact_distance_cm(body, seq.trajectories["kinematic"], seq.mesh, contacts) < 1.0
