@@ -48,6 +48,12 @@ def penetration(sdf: torch.Tensor) -> torch.Tensor:
     return CM2 * (torch.relu(-sdf) ** 2).sum(-1).mean()
 
 
+def floor(height: torch.Tensor) -> torch.Tensor:
+    """Points (T, N) below the floor (world z = 0): sum of max(0, -z)^2, averaged over frames
+    [cm^2]; height: the points' world z [m]. Zero for an object on or above the floor."""
+    return CM2 * (torch.relu(-height) ** 2).sum(-1).mean()
+
+
 def repulsion(sdf: torch.Tensor, clearance: float) -> torch.Tensor:
     """Points (T, N) that should not touch kept ``clearance`` [m] off the surface: sum of
     max(0, clearance - sdf)^2, averaged over frames [cm^2]."""

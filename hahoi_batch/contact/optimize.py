@@ -39,6 +39,10 @@ rate the fingers hardly moved, and their penetration was resolved by pushing the
 And the penetration term's vertex budget is shared by the body regions in turn: deepest first
 over the whole body, open fingers took every place and left palms, forearms and thighs out.
 
+Stages 1-3 keep the object's convex hull above the floor (``w_floor``, world z = 0, where the
+human stage puts it; not in the paper): tau0 keeps it there, but contacts alone pushed a pushed
+box 10-20 cm into the floor on the benchmark videos.
+
 On a GPU (``config.device``) the per-frame work outside the stages runs there too: the body's
 vertices are skinned there (``contact.posed``) and the penetration band is queried there in one
 batch; on the CPU the numpy versions run, which are faster there.
@@ -151,6 +155,16 @@ def _band_reference(body, traj: Trajectory, sdf, band: float, limit: int, groups
     return ids, np.stack([t, k], 1)
 
 
+def _hull_vertices(vertices: np.ndarray) -> np.ndarray:
+    """(H, 3) the vertices of the convex hull of ``vertices`` (V, 3) (all of them when there is none: a flat or tiny mesh)."""
+    try:
+        from scipy.spatial import ConvexHull
+
+        return vertices[ConvexHull(vertices).vertices]
+    except Exception:  # degenerate (coplanar, fewer than 4 points): every vertex
+        return vertices
+
+
 def _to_world(points: torch.Tensor, p: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
     """Object-frame points (M, 3) at poses p (T, 3), R (T, 3, 3) -> world (T, M, 3)."""
     return (R[:, None] * points[None, :, None, :]).sum(-1) + p[:, None]
@@ -171,6 +185,8 @@ class _Scene:
         self.ray = t(ray / np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-9))
         step = max(1, len(mesh.vertices) // 64)
         self.anchor_points = t(np.asarray(mesh.vertices, np.float64)[::step])  # (A, 3) object frame
+        # the lowest point of the object in any pose is a vertex of its convex hull
+        self.hull_points = t(_hull_vertices(np.asarray(mesh.vertices, np.float64)))  # (H, 3) object frame
         # the object's radius [cm]: a turn of omega [rad] moves its surface about omega * radius
         self.radius_cm = float(np.linalg.norm(np.asarray(mesh.vertices, np.float64), axis=1).max()) * CM
 
@@ -345,6 +361,11 @@ class _Scene:
         out = losses.drift(trans, CM)
         return out if omega is None else out + losses.drift(omega, self.radius_cm)
 
+    def floor(self, p, R) -> torch.Tensor:
+        """The object below the floor (world z = 0, where the human stage puts it) [cm^2]: tau0
+        keeps it above, and contacts alone would push a pushed box or a chair into it."""
+        return losses.floor(_to_world(self.hull_points, p, R)[..., 2])
+
     def anchor(self, p, R) -> torch.Tensor:
         x = _to_world(self.anchor_points, p, R)
         x0 = _to_world(self.anchor_points, self.p0, self.R0)
@@ -398,7 +419,7 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
         p = scene.p0 + (scene.reach * depth)[:, None] * scene.ray
         return (c.w_contact * scene.contact_nn(v_fixed, p, R_fixed, None if c.fingers else scene.rigid_segments)
                 + c.w_penetration * scene.penetration(scene.signed(v_fixed, p, R_fixed, scene.band_cols), rigid=not c.fingers)
-                + c.w_temporal * losses.temporal(p, CM) + c.w_drift * scene.drift(depth[:, None]))
+                + c.w_temporal * losses.temporal(p, CM) + c.w_drift * scene.drift(depth[:, None]) + c.w_floor * scene.floor(p, R_fixed))
 
     _adam([{"params": [depth], "lr": c.lr}], c.iterations, stage1, "depth", report)
 
@@ -412,7 +433,7 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
         return (c.w_contact * scene.contact_nn(v_fixed, p, R, None if c.fingers else scene.rigid_segments)
                 + c.w_penetration * scene.penetration(scene.signed(v_fixed, p, R, scene.band_cols), rigid=not c.fingers)
                 + c.w_temporal_trans * losses.temporal(p, CM) + c.w_temporal_rot * losses.temporal(R) + c.w_anchor * scene.anchor(p, R)
-                + c.w_drift * scene.drift(trans, omega))
+                + c.w_drift * scene.drift(trans, omega) + c.w_floor * scene.floor(p, R))
 
     _adam([{"params": [trans], "lr": c.lr_trans}, {"params": [omega], "lr": c.lr_rot}], c.iterations, stage2, "object_pose", report)
 
@@ -430,7 +451,7 @@ def refine(body, traj: Trajectory, mesh, proposals: Proposals, sdf, priors, conf
         d = scene.signed(v, p, R)
         return (c.w_contact * scene.contact_sdf(d) + c.w_penetration * scene.penetration(d)
                 + c.w_temporal_trans * losses.temporal(p, CM) + c.w_temporal_rot * losses.temporal(R) + c.w_anchor * scene.anchor(p, R)
-                + c.w_drift * scene.drift(trans, omega) + c.w_body_anchor * losses.CM2 * ((jw - j0) ** 2).sum(-1).mean() + c.w_body_temporal * losses.temporal(jw, CM))
+                + c.w_drift * scene.drift(trans, omega) + c.w_floor * scene.floor(p, R) + c.w_body_anchor * losses.CM2 * ((jw - j0) ** 2).sum(-1).mean() + c.w_body_temporal * losses.temporal(jw, CM))
 
     _adam([{"params": [trans], "lr": c.lr_trans}, {"params": [omega], "lr": c.lr_rot},
            {"params": [arm_aa, wrist_aa], "lr": c.lr_body}, {"params": coeffs, "lr": c.lr_hand}], c.iterations, stage3, "joint", report)

@@ -102,3 +102,17 @@ def test_nearest_sq_gradient_matches_brute_force():
     ((a2[:, :, None] - b2[:, None]) ** 2).sum(-1).min(-1).values.sum().backward()
     np.testing.assert_allclose(a1.grad.numpy(), a2.grad.numpy(), atol=1e-12)
     np.testing.assert_allclose(b1.grad.numpy(), b2.grad.numpy(), atol=1e-12)
+
+
+def test_floor_is_zero_above_and_the_squared_depth_below():
+    z = torch.tensor([[0.02, 0.0, -0.01], [0.5, -0.03, 0.1]])  # (T, N) heights [m]
+    # frame 0: 1 cm below -> 1 cm^2; frame 1: 3 cm below -> 9 cm^2; mean over frames
+    assert float(losses.floor(z)) == pytest.approx(5.0)
+    assert float(losses.floor(torch.tensor([[0.0, 0.2]]))) == 0.0
+    h = torch.tensor([[-0.04]], requires_grad=True)  # Adam lifts a point out of the floor; above it nothing pulls
+    opt = torch.optim.Adam([h], lr=0.002)
+    for _ in range(200):
+        opt.zero_grad()
+        losses.floor(h).backward()
+        opt.step()
+    assert -0.002 < h.item() < 0.02  # Adam's momentum carries it a little past z = 0
