@@ -121,8 +121,8 @@ class CameraMotion:
         u[:, :, 2] *= d[:, None]
         hyp = u @ vt  # (S, 3, 3)
         counts = (self._residual_px(ra @ hyp.transpose(0, 2, 1), b) < c.ransac_px).sum(1)  # (S, N, 3) rays
-        keep = self._residual_px(ra @ hyp[int(counts.argmax())].T, b) < c.ransac_px
         R = hyp[int(counts.argmax())]
+        keep = self._residual_px(ra @ R.T, b) < c.ransac_px
         for _ in range(2):
             if keep.sum() < 3:
                 break
