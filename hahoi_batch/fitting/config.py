@@ -39,7 +39,13 @@ class WorldConfig(Strict):
     """Stance detection and ground fitting."""
 
     stance_speed: float = Field(0.25, gt=0, description="A foot point is in stance below this speed [m/s].")
-    min_extent: float = Field(0.5, gt=0, description="Stance points must span this much [m] in both floor directions for the plane's tilt to be trusted.")
+    stance_window_s: float = Field(0.2, ge=0, description="Foot speeds are measured over a centred window this long [s], not between neighbouring frames: "
+        "a monocular fit's feet jitter 1-2 cm a frame, which alone reads as 0.3-0.6 m/s at 30 fps (0: neighbouring frames).")
+    min_extent: float = Field(0.4, gt=0, description="Stance points must span this much [m] in both floor directions for the plane's tilt to be trusted. "
+        "0.4: a person who turns and shifts in place spans 0.4-0.5 m, and there the plane's tilt beats the body's lean (which is what the "
+        "fallback, shoulders over ankles, measures).")
+    min_inlier_share: float = Field(0.8, ge=0, le=1, description="Share of the stance points the plane must explain for its tilt to be trusted: "
+        "a seated person's feet rest at two heights, and a plane through half of them is tilted by tens of degrees.")
     max_tilt_deg: float = Field(30.0, gt=0, le=90, description="Largest angle between the fitted ground normal and the body's up direction [deg].")
     inlier_distance: float = Field(0.03, gt=0, description="RANSAC inlier distance to the plane [m].")
     ransac_iterations: int = Field(200, ge=1, description="RANSAC plane hypotheses.")

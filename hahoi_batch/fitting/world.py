@@ -74,6 +74,20 @@ def _plane(points: np.ndarray, config: WorldConfig, prior_up: np.ndarray):
     return n, best
 
 
+def foot_speed(points: np.ndarray, fps: float, window_s: float) -> np.ndarray:
+    """Speed [m/s] of points (T, N, 3) over a centred window of about ``window_s`` seconds, (T, N).
+
+    A window rather than neighbouring frames: a monocular fit's foot points jitter by a
+    centimetre or two a frame, which alone reads as 0.3-0.6 m/s at 30 fps."""
+    T = points.shape[0]
+    if T < 2:
+        return np.zeros(points.shape[:2])
+    h = max(1, int(round(window_s * fps / 2)))
+    idx = np.arange(T)
+    lo, hi = np.maximum(idx - h, 0), np.minimum(idx + h, T - 1)
+    return np.linalg.norm(points[hi] - points[lo], axis=-1) * fps / (hi - lo)[:, None]
+
+
 def estimate_world(body_points: np.ndarray, pelvis: np.ndarray, observed: np.ndarray, fps: float,
                    sole_heights: np.ndarray, config: WorldConfig | None = None) -> WorldFrame:
     """World frame of a static-camera fit.
@@ -85,9 +99,7 @@ def estimate_world(body_points: np.ndarray, pelvis: np.ndarray, observed: np.nda
     config = config or WorldConfig()
     T = body_points.shape[0]
     feet = body_points[:, FOOT_POINTS]  # (T, 4, 3)
-    speed = np.zeros((T, 4))
-    if T > 1:
-        speed = np.linalg.norm(np.gradient(feet, 1.0 / fps, axis=0), axis=-1)
+    speed = foot_speed(feet, fps, config.stance_window_s)
     stance = (speed < config.stance_speed) & observed[:, None]
 
     # Up prior: shoulders over feet in the most upright third of the frames.
@@ -107,7 +119,7 @@ def estimate_world(body_points: np.ndarray, pelvis: np.ndarray, observed: np.nda
             u = _unit(np.cross(n, [1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.cross(n, [0.0, 1.0, 0.0]))
             v = np.cross(n, u)
             extent = min(np.ptp(q @ u), np.ptp(q @ v))
-            if extent >= config.min_extent:
+            if extent >= config.min_extent and inl.mean() >= config.min_inlier_share:
                 up, source = n, "ground"
     if len(pts) == 0:  # never in stance: the lowest sole points over the clip
         pts = (feet - sole_heights[None, :, None] * up)[observed].reshape(-1, 3)
