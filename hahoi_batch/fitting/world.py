@@ -121,7 +121,7 @@ def estimate_world(body_points: np.ndarray, pelvis: np.ndarray, observed: np.nda
             extent = min(np.ptp(q @ u), np.ptp(q @ v))
             if extent >= config.min_extent and inl.mean() >= config.min_inlier_share:
                 up, source = n, "ground"
-    if len(pts) == 0:  # never in stance: the lowest sole points over the clip
+    if len(pts) < config.min_stance_points:  # (almost) never in stance: the lowest sole points over the clip
         pts = (feet - sole_heights[None, :, None] * up)[observed].reshape(-1, 3)
         height = np.quantile(pts @ up, 0.02)
     else:
