@@ -42,6 +42,10 @@ began (hands may pivot on it), so sliding beyond ``grasp_tolerance`` costs ``gra
 centimetre, and the last pose carried along by the hand is one more starting hypothesis.
 Silhouettes pin a held object across the viewing ray; the grasp pins it along the ray, where a
 mask a few pixels too small would otherwise push it away frame after frame.
+When body points are given (``set_body``: the fitted body without its hands and forearms), a
+pose that puts one of them deeper than ``body_tolerance`` inside the object loses ``body_penalty``
+per centimetre: the occluder says only that a hidden object lies behind the person's front
+surface, and inside the torso is behind it too.
 
 Shapes: B hypotheses, crops (B, S, S) with S between ``render_min`` and ``render_size``; V mesh vertices.
 """
@@ -275,6 +279,8 @@ class ObjectTracker:
         from hahoi_batch.geometry.metrics import sample_surface
 
         self.surface = np.asarray(sample_surface(v, np.asarray(mesh.faces), 128, seed=0), np.float64)
+        self.body: np.ndarray | None = None  # (N, 3) world body points of the current frame (``set_body``)
+        self._sdf = None  # the object's signed distance grid, built when a body is first given
         self.hands: np.ndarray | None = None  # (N, 3) world hand points of the current frame
         self.hand_groups: list[np.ndarray | None] = []  # per hand (n, 3) world points, None = unknown
         self._grasp: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # hand -> (anchor: object-frame centroid (3,), image centroid (2,))
@@ -299,6 +305,29 @@ class ObjectTracker:
             hands = hands.reshape(-1, 3)
             hands = hands[np.isfinite(hands).all(1)]
         self.hands, self.hand_groups = hands, groups
+
+    def set_body(self, points: np.ndarray | None) -> None:
+        """Body points of the current frame that the object must not enclose: (N, 3) world [m]
+        (the fitted body's vertices but the hands' and forearms', which touch it), or None."""
+        self.body = None if points is None else np.asarray(points, np.float64).reshape(-1, 3)
+        if self.body is not None and self._sdf is None and self.config.body_penalty > 0:
+            from hahoi_batch.geometry.sdf_grid import SDFGrid
+
+            v = np.asarray(self.mesh.vertices, np.float64)
+            self._sdf = SDFGrid.from_mesh(v, np.asarray(self.mesh.faces), max_cells=32)
+            self._reach = float(np.linalg.norm(v, axis=1).max())  # no point farther from the origin is inside
+
+    def _body_depth(self, poses: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """(B,) how deep [m] the deepest body point lies inside the object at each pose (0 outside)."""
+        local = (self.body[None] - poses[:, None, :3]) @ R  # (B, N, 3) object frame
+        # points beyond the object's radius cannot be inside: query only the others
+        near = np.linalg.norm(local, axis=-1) < self._reach
+        depth = np.zeros(len(poses))
+        if near.any():
+            d = np.zeros(near.shape)
+            d[near] = self._sdf.query_reference(local[near])
+            depth = np.maximum(0.0, -d.min(1))
+        return depth
 
     # --- observation of one frame ---
 
@@ -385,6 +414,8 @@ class ObjectTracker:
             gap_hand = np.sqrt(_nearest_sq(local.reshape(-1, 3), self.surface).reshape(len(poses), -1).min(1))
             gap = np.minimum(np.abs(low), gap_hand)
             cost = cost + c.support_penalty * 100.0 * np.maximum(0.0, gap - c.support_tolerance)
+        if self.body is not None and len(self.body) and self._sdf is not None and c.body_penalty > 0:
+            cost = cost + c.body_penalty * 100.0 * np.maximum(0.0, self._body_depth(poses, R) - c.body_tolerance)
         if self._held and c.grasp_penalty > 0:
             for _, centre, anchor in self._held:
                 slide = np.linalg.norm(((centre[None] - poses[:, :3])[:, None] @ R)[:, 0] - anchor, axis=1)
@@ -610,14 +641,17 @@ class ObjectTracker:
 
     def update(self, mask: np.ndarray, intrinsics, world_to_camera, occluder: np.ndarray | None = None,
                depth: np.ndarray | None = None, depth_hint: float | None = None,
-               init_pose: np.ndarray | None = None, hands: np.ndarray | None = None) -> FrameResult:
+               init_pose: np.ndarray | None = None, hands: np.ndarray | None = None,
+               body: np.ndarray | None = None) -> FrameResult:
         """Track one frame. mask (H, W) bool observed object pixels; intrinsics (4,) fx, fy, cx,
         cy [px]; world_to_camera (3, 4); occluder (H, W) bool or None; depth (H, W) [m] (0 =
         unknown) or None; depth_hint: rough camera distance [m] for a global search (e.g. the
         person's); init_pose (7,): use instead of searching when nothing is tracked yet; hands:
-        (N, 3) world points of the hands [m] or (2, 21, 3) MediaPipe hands (support prior), or None."""
+        (N, 3) world points of the hands [m] or (2, 21, 3) MediaPipe hands (support prior), or None;
+        body: (N, 3) world body points the object must not enclose (``set_body``), or None."""
         c = self.config
         self.set_hands(hands)
+        self.set_body(body)
         mask = np.asarray(mask, bool)
         K = np.asarray(intrinsics, np.float64)
         E = np.asarray(world_to_camera, np.float64)

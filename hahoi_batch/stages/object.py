@@ -176,7 +176,8 @@ class BodyOccluder:
         self._small: list[tuple[tuple[int, int, int, int], bytes]] = []
         self._chunk, self._start = None, -1
 
-    def _vertices(self, t: int) -> np.ndarray:
+    def vertices(self, t: int) -> np.ndarray:
+        """(V, 3) world vertices [m] of the fitted body at frame t (posed 32 frames at a time)."""
         if self._chunk is None or not (self._start <= t < self._start + len(self._chunk)):
             b = self.body
             sl = slice(t, min(t + 32, len(b.root_pos)))
@@ -188,7 +189,7 @@ class BodyOccluder:
         """(h, w) float16 body depth of frame t at the reduced size (kept for :meth:`full`)."""
         from hahoi_batch.geometry.render import render_batch
 
-        self.scene.update(0, vertices=self._vertices(t).astype(np.float32))
+        self.scene.update(0, vertices=self.vertices(t).astype(np.float32))
         K = self.camera.intrinsics[t] * np.float32(self.k)
         w, h = self.size
         d = render_batch(self.scene, K, self.camera.world_to_camera[t], w, h, shade=False)["depth"][0].astype(np.float16)
@@ -343,6 +344,14 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
     def occ(t):
         return occluder.full(t)
 
+    # the body the object must not enclose: every 16th vertex but the hands' and forearms'
+    parts = list(body_model.contact_parts)
+    touching = [parts.index(p) for p in ("left_hand", "right_hand", "left_forearm", "right_forearm") if p in parts]
+    kept = np.flatnonzero(~np.isin(np.asarray(body_model.part_of_vertex()), touching))[::16]
+
+    def body_points(t):
+        return occluder.vertices(t)[kept]
+
     # 1 (continued): the mesh
     t0 = time.perf_counter()
     mesh, mesh_info = canonical_mesh(sidecar, config)
@@ -361,7 +370,7 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
         result = _score_precomputed(load_object_poses(pre["object_poses"], T), mesh, masks, occ, K, E, depth, config)
         sources["poses"] = "precomputed"
     else:
-        result = _track(mesh, masks, occ, K, E, depth, hands, depth_hint, config, log)
+        result = _track(mesh, masks, occ, K, E, depth, hands, depth_hint, config, log, body_points)
         sources["poses"] = "tracker"
     timings["track_s"] = time.perf_counter() - t0
 
@@ -379,7 +388,7 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
             scale *= s
             mesh = _scaled(mesh, s)
             if sources["poses"] == "tracker":
-                result = _track(mesh, masks, occ, K, E, depth, hands, depth_hint, config, log)
+                result = _track(mesh, masks, occ, K, E, depth, hands, depth_hint, config, log, body_points)
         timings["scale_s"] = time.perf_counter() - t0
     # 7: masks refined by the tracked object (the segmenter's, not precomputed ones)
     if config.mask_refine_rounds and sources["masks"] == "segmenter" and sources["poses"] == "tracker":
@@ -391,7 +400,7 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
             if not changed.any():
                 break
             masks = refined
-            result = _track(mesh, masks, occ, K, E, depth, hands, depth_hint, config, log)
+            result = _track(mesh, masks, occ, K, E, depth, hands, depth_hint, config, log, body_points)
         timings["refine_s"] = time.perf_counter() - t0
         visible = _visible(masks, config)
     timings["frames"] = T
@@ -549,10 +558,12 @@ def _scaled(mesh: ObjectMesh, s: float) -> ObjectMesh:
     return replace(mesh, vertices=(np.asarray(mesh.vertices) * np.float32(s)).astype(np.float32), scale=float(mesh.scale * s), hulls=[])
 
 
-def _track(mesh, masks, occ, K, E, depth, hands, depth_hint, config: ObjectConfig, log) -> TrackResult:
+def _track(mesh, masks, occ, K, E, depth, hands, depth_hint, config: ObjectConfig, log, body=None) -> TrackResult:
+    """The tracker over the clip; body: t -> (N, 3) world body points the object must not enclose, or None."""
     tracker = ObjectTracker(mesh, config.tracker, device=config.device)
     for t in range(len(masks)):
-        tracker.update(masks[t], K[t], E[t], occ(t), None if depth is None else depth[t], float(depth_hint[t]), hands=hands[t])
+        tracker.update(masks[t], K[t], E[t], occ(t), None if depth is None else depth[t], float(depth_hint[t]), hands=hands[t],
+                       body=None if body is None else body(t))
         if log and (t + 1) % 50 == 0:
             f = tracker.frames[-1]
             log(f"object: tracked {t + 1}/{len(masks)} frames (h {f.health:.2f}, {TRACKER_MODES[f.mode]})")
