@@ -289,3 +289,22 @@ def test_refine_takes_a_better_extra_start_moved_to_the_depth_map(scene):
     assert rotation_error_deg(alone[3:][None], gt[t][3:][None], sym)[0] > 30  # the local search alone stays turned
     assert rotation_error_deg(pose[3:][None], gt[t][3:][None], sym)[0] < 5 and h > h_alone
     assert np.linalg.norm(pose[:3] - gt[t][:3]) < 0.015
+
+
+def test_body_term_costs_the_depth_of_the_body_inside_the_object():
+    """A box of half extents 0.20 x 0.15 x 0.10 m, 1 m up (clear of the floor and its support
+    prior off): a body point at its centre lies 0.10 m deep and costs body_penalty x (10 - 2) cm;
+    one 3 cm off its top face costs nothing, and so does no body at all."""
+    config = TrackerConfig(support_penalty=0.0)
+    tracker = ObjectTracker(_box(), config)
+    pose = np.array([[0.5, -0.2, 1.0, *rot.from_axis_angle(np.array([0.0, 0.0, 0.4]))]])
+    assert tracker.support_cost(pose)[0] == 0.0
+    tracker.set_body(np.array([[0.5, -0.2, 1.0]]))
+    assert tracker.support_cost(pose)[0] == pytest.approx(config.body_penalty * (10.0 - 100 * config.body_tolerance), abs=0.02)
+    tracker.set_body(np.array([[0.5, -0.2, 1.13], [3.0, 0.0, 1.0]]))
+    assert tracker.support_cost(pose)[0] == 0.0
+    tracker.set_body(None)
+    assert tracker.support_cost(pose)[0] == 0.0
+    off = ObjectTracker(_box(), TrackerConfig(support_penalty=0.0, body_penalty=0.0))
+    off.set_body(np.array([[0.5, -0.2, 1.0]]))
+    assert off.support_cost(pose)[0] == 0.0
