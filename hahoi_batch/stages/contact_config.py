@@ -35,7 +35,7 @@ class DepthStageConfig(Strict):
     w_temporal: float = 3.0
     w_drift: float = Field(100.0, ge=0, description="Not in the paper. How fast the object's correction from tau0 may change: squared first differences of its offset [cm] and turn (at the object's radius, cm), per frame. A tracker's error is a slowly varying bias, and contact leaves the directions along the touched faces unconstrained, where the correction would otherwise wander.")
     fingers: bool = Field(False, description="Not in the paper. tau0's finger vertices enter this stage's contact and penetration terms; off, the stage sees the other contact vertices, the object points nearest them and the penetration of all but the fingers. The object is the only thing that moves here, and fingers left open or clenched by the hand estimate would push it.")
-    w_floor: float = Field(20.0, ge=0, description="Not in the paper. The object's hull below the floor (world z = 0): sum of squared depths [cm^2], as the penetration term. tau0 keeps the object above the floor; contacts alone pushed pushed boxes and chairs up to 20 cm into it.")
+    w_floor: float = Field(100.0, ge=0, description="Not in the paper. The object's hull below the floor (world z = 0): sum of squared depths [cm^2]. tau0 keeps the object above the floor; contacts alone pushed pushed boxes and chairs up to 20 cm into it, and at 20 (the penetration term's weight) they still held a pushed chair 10 cm in it.")
 
 
 class ObjectStageConfig(Strict):
@@ -51,7 +51,7 @@ class ObjectStageConfig(Strict):
     w_anchor: float = Field(1.0, description="Keeps the object where the video saw it: squared image-plane displacement of its points (depth is free).")
     w_drift: float = Field(100.0, ge=0, description="Not in the paper. How fast the object's correction from tau0 may change: squared first differences of its offset [cm] and turn (at the object's radius, cm), per frame. A tracker's error is a slowly varying bias, and contact leaves the directions along the touched faces unconstrained, where the correction would otherwise wander.")
     fingers: bool = Field(False, description="Not in the paper. tau0's finger vertices enter this stage's contact and penetration terms; off, the stage sees the other contact vertices, the object points nearest them and the penetration of all but the fingers. The object is the only thing that moves here, and fingers left open or clenched by the hand estimate would push it.")
-    w_floor: float = Field(20.0, ge=0, description="Not in the paper. The object's hull below the floor (world z = 0): sum of squared depths [cm^2], as the penetration term. tau0 keeps the object above the floor; contacts alone pushed pushed boxes and chairs up to 20 cm into it.")
+    w_floor: float = Field(100.0, ge=0, description="Not in the paper. The object's hull below the floor (world z = 0): sum of squared depths [cm^2]. tau0 keeps the object above the floor; contacts alone pushed pushed boxes and chairs up to 20 cm into it, and at 20 (the penetration term's weight) they still held a pushed chair 10 cm in it.")
 
 
 class JointStageConfig(Strict):
@@ -70,7 +70,7 @@ class JointStageConfig(Strict):
     w_drift: float = Field(100.0, ge=0, description="Not in the paper. How fast the object's correction from tau0 may change: squared first differences of its offset [cm] and turn (at the object's radius, cm), per frame. A tracker's error is a slowly varying bias, and contact leaves the directions along the touched faces unconstrained, where the correction would otherwise wander.")
     w_body_anchor: float = Field(1.0, description="Keeps the refined joints near tau0's (squared joint displacement [cm^2]): the keypoint fit stays the human anchor.")
     w_body_temporal: float = Field(3.0, description="Squared second differences of the refined joints' positions.")
-    w_floor: float = Field(20.0, ge=0, description="Not in the paper. The object's hull below the floor (world z = 0): sum of squared depths [cm^2], as the penetration term. tau0 keeps the object above the floor; contacts alone pushed pushed boxes and chairs up to 20 cm into it.")
+    w_floor: float = Field(100.0, ge=0, description="Not in the paper. The object's hull below the floor (world z = 0): sum of squared depths [cm^2]. tau0 keeps the object above the floor; contacts alone pushed pushed boxes and chairs up to 20 cm into it, and at 20 (the penetration term's weight) they still held a pushed chair 10 cm in it.")
 
 
 class HandStageConfig(Strict):
