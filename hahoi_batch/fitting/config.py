@@ -41,7 +41,7 @@ class WorldConfig(Strict):
     stance_speed: float = Field(0.25, gt=0, description="A foot point is in stance below this speed [m/s].")
     stance_window_s: float = Field(0.2, ge=0, description="Foot speeds are measured over a centred window this long [s], not between neighbouring frames: "
         "a monocular fit's feet jitter 1-2 cm a frame, which alone reads as 0.3-0.6 m/s at 30 fps (0: neighbouring frames).")
-    min_stance_points: int = Field(20, ge=1, description="Fewer stance points than this give no floor height: the lowest sole points over the clip do "
+    min_stance_points: int = Field(12, ge=1, description="Fewer stance points than this give no floor height: the lowest sole points over the clip do "
         "(a person hidden behind a pushed box is in stance in a handful of frames, whose median height is noise).")
     min_extent: float = Field(0.4, gt=0, description="Stance points must span this much [m] in both floor directions for the plane's tilt to be trusted. "
         "0.4: a person who turns and shifts in place spans 0.4-0.5 m, and there the plane's tilt beats the body's lean (which is what the "

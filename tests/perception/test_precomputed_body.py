@@ -79,9 +79,11 @@ def test_body_and_camera_match_the_parameters(smplx_body, clip, tmp_path):
     assert np.abs(_project(ours, K) - _project(truth, K)).max() < 0.5  # px
     np.testing.assert_allclose(cam.intrinsics[0], [600, 600, 320, 240])
     # Our world is z-up with the floor (y = 0 there) at z = 0, origin under the first pelvis (the
-    # scripted squat itself dips its feet a few cm below y = 0: that stays as it is).
+    # scripted squat itself dips its feet a few cm below y = 0: that stays as it is). The floor is
+    # the median of the stance soles, and which of the squat's frames count as stance (speed over
+    # 0.2 s) moves it by about a centimetre.
     posed = smplx_body.forward(body.shape, body.root_pos, body.joint_rot, with_vertices=True)
-    assert abs(posed.vertices[..., 2].min() - (verts[..., 1].min())) < 0.01
+    assert abs(posed.vertices[..., 2].min() - (verts[..., 1].min())) < 0.015
     assert np.abs(body.root_pos[0, :2]).max() < 1e-4
     assert np.all(posed.joints[:, smplx_body.joint_index("head"), 2] > posed.joints[:, 0, 2])
     # Rigidly the same motion: pelvis-relative joint distances agree.
@@ -89,7 +91,7 @@ def test_body_and_camera_match_the_parameters(smplx_body, clip, tmp_path):
     d_true = np.linalg.norm(joints[:, :55] - joints[:, :1], axis=-1)
     assert np.abs(d_ours - d_true).max() < 1e-3
     assert result.qc["source"] == "precomputed_smpl"
-    assert result.qc["below_ground_max_m"] == pytest.approx(max(0.0, -verts[..., 1].min()), abs=0.01)
+    assert result.qc["below_ground_max_m"] == pytest.approx(max(0.0, -verts[..., 1].min()), abs=0.015)  # as the floor above
 
 
 def test_gvhmr_results_file(smplx_body, clip, tmp_path):
