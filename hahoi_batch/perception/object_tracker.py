@@ -42,7 +42,7 @@ began (hands may pivot on it), so sliding beyond ``grasp_tolerance`` costs ``gra
 centimetre, and the last pose carried along by the hand is one more starting hypothesis.
 Silhouettes pin a held object across the viewing ray; the grasp pins it along the ray, where a
 mask a few pixels too small would otherwise push it away frame after frame.
-When body points are given (``set_body``: the fitted body without its hands and forearms), a
+When body points are given (``set_body``: the object stage gives the fitted torso, head and upper arms), a
 pose that puts one of them deeper than ``body_tolerance`` inside the object loses ``body_penalty``
 per centimetre: the occluder says only that a hidden object lies behind the person's front
 surface, and inside the torso is behind it too.
@@ -308,7 +308,8 @@ class ObjectTracker:
 
     def set_body(self, points: np.ndarray | None) -> None:
         """Body points of the current frame that the object must not enclose: (N, 3) world [m]
-        (the fitted body's vertices but the hands' and forearms', which touch it), or None."""
+        (the object stage gives the fitted torso, head and upper arms: the parts that hold, sit on
+        or push an object are left out), or None."""
         self.body = None if points is None else np.asarray(points, np.float64).reshape(-1, 3)
         if self.body is not None and self._sdf is None and self.config.body_penalty > 0:
             from hahoi_batch.geometry.sdf_grid import SDFGrid

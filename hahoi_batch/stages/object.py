@@ -159,6 +159,10 @@ def fit_primitive(kind: str, masks, occluders, intrinsics, world_to_camera, hand
 # --- per-frame observations ---------------------------------------------------------------------
 
 
+BODY_TERM_PARTS = ("torso", "head", "left_upper_arm", "right_upper_arm")
+"""Body parts (``BodyModel.contact_parts``) whose vertices the tracker's body term keeps out of the object."""
+
+
 class BodyOccluder:
     """The fitted body's depth per frame [m] (0 = no body), rendered at most ``max_side`` px and
     upsampled to the frame: where the body is in front of the object, the object is hidden."""
@@ -344,10 +348,13 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
     def occ(t):
         return occluder.full(t)
 
-    # the body the object must not enclose: every 16th vertex but the hands' and forearms'
+    # the body the object must not enclose: every 8th vertex of the torso, head and upper arms.
+    # Hands and forearms hold objects; the pelvis, thighs, shins and feet sit on them, push them
+    # and stand beside them, where a template's solid block (a chair's under its seat) is empty
+    # in reality.
     parts = list(body_model.contact_parts)
-    touching = [parts.index(p) for p in ("left_hand", "right_hand", "left_forearm", "right_forearm") if p in parts]
-    kept = np.flatnonzero(~np.isin(np.asarray(body_model.part_of_vertex()), touching))[::16]
+    enclosing = [parts.index(p) for p in BODY_TERM_PARTS if p in parts]
+    kept = np.flatnonzero(np.isin(np.asarray(body_model.part_of_vertex()), enclosing))[::8]
 
     def body_points(t):
         return occluder.vertices(t)[kept]
