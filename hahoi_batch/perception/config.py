@@ -115,8 +115,10 @@ class TrackerConfig(Strict):
     floor_penalty: float = Field(0.05, ge=0, description="Score lost per cm below the floor z = 0.")
     support_penalty: float = Field(0.02, ge=0, description="Score lost per cm of gap to the nearest support (floor or hands); 0 disables the prior.")
     support_tolerance: float = Field(0.03, ge=0, description="Gap to a support [m] that costs nothing.")
-    body_penalty: float = Field(0.05, ge=0, description="Score lost per cm that the deepest of the body's points (``ObjectTracker.set_body``: the object stage gives the torso, head and upper arms) lies inside the object beyond ``body_tolerance``; 0 disables it. "
-        "The occluder only says the object is behind the person's front surface, and inside the torso is behind it too: a carried box was tracked 11 cm deep in the back of the person carrying it.")
+    body_penalty: float = Field(0.0, ge=0, description="Score lost per cm that the deepest of the body's points (``ObjectTracker.set_body``: the object stage gives the torso, head and upper arms) lies inside the object beyond ``body_tolerance``; 0 disables it. "
+        "The occluder only says the object is behind the person's front surface, and inside the torso is behind it too: a carried box was tracked 11 cm deep in the back of the person carrying it. "
+        "Off by default: at 0.05 it took that box out of the torso in one run of the benchmark job (CD-o 54.9 -> 16.4 cm) and put it 50 cm beyond the person in another (99.3 cm), "
+        "and with the whole body in it a seated person's chair was pushed away (docs/benchmarks.md).")
     body_tolerance: float = Field(0.02, ge=0, description="Depth of a body point inside the object [m] that costs nothing (the fitted body is not the person's exact surface).")
     grasp_penalty: float = Field(0.02, ge=0, description="Score lost per cm that a grasping hand slides over the object between frames; 0 disables the grasp prior.")
     grasp_tolerance: float = Field(0.02, ge=0, description="Slide of a grasping hand's centroid over the object [m] (in the object's frame) that costs nothing.")

@@ -42,7 +42,8 @@ began (hands may pivot on it), so sliding beyond ``grasp_tolerance`` costs ``gra
 centimetre, and the last pose carried along by the hand is one more starting hypothesis.
 Silhouettes pin a held object across the viewing ray; the grasp pins it along the ray, where a
 mask a few pixels too small would otherwise push it away frame after frame.
-When body points are given (``set_body``: the object stage gives the fitted torso, head and upper arms), a
+When body points are given (``set_body``: the object stage gives the fitted torso, head and upper
+arms) and ``body_penalty`` is on (off by default: its benchmark results are mixed), a
 pose that puts one of them deeper than ``body_tolerance`` inside the object loses ``body_penalty``
 per centimetre: the occluder says only that a hidden object lies behind the person's front
 surface, and inside the torso is behind it too.

@@ -293,9 +293,9 @@ def test_refine_takes_a_better_extra_start_moved_to_the_depth_map(scene):
 
 def test_body_term_costs_the_depth_of_the_body_inside_the_object():
     """A box of half extents 0.20 x 0.15 x 0.10 m, 1 m up (clear of the floor and its support
-    prior off): a body point at its centre lies 0.10 m deep and costs body_penalty x (10 - 2) cm;
+    prior off), the term on at 0.05 per cm: a body point at its centre lies 0.10 m deep and costs body_penalty x (10 - 2) cm;
     one 3 cm off its top face costs nothing, and so does no body at all."""
-    config = TrackerConfig(support_penalty=0.0)
+    config = TrackerConfig(support_penalty=0.0, body_penalty=0.05)
     tracker = ObjectTracker(_box(), config)
     pose = np.array([[0.5, -0.2, 1.0, *rot.from_axis_angle(np.array([0.0, 0.0, 0.4]))]])
     assert tracker.support_cost(pose)[0] == 0.0
