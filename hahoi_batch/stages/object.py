@@ -356,8 +356,10 @@ def reconstruct_object(video_path, human, body_model, sidecar: dict | None = Non
     enclosing = [parts.index(p) for p in BODY_TERM_PARTS if p in parts]
     kept = np.flatnonzero(np.isin(np.asarray(body_model.part_of_vertex()), enclosing))[::8]
 
-    def body_points(t):
+    def posed_body(t):
         return occluder.vertices(t)[kept]
+
+    body_points = posed_body if config.tracker.body_penalty > 0 else None  # off: no second posing pass
 
     # 1 (continued): the mesh
     t0 = time.perf_counter()
