@@ -416,7 +416,7 @@ class ObjectTracker:
             gap_hand = np.sqrt(_nearest_sq(local.reshape(-1, 3), self.surface).reshape(len(poses), -1).min(1))
             gap = np.minimum(np.abs(low), gap_hand)
             cost = cost + c.support_penalty * 100.0 * np.maximum(0.0, gap - c.support_tolerance)
-        if self.body is not None and len(self.body) and self._sdf is not None and c.body_penalty > 0:
+        if self._sdf is not None and self.body is not None and len(self.body):  # the grid exists only with the term on
             cost = cost + c.body_penalty * 100.0 * np.maximum(0.0, self._body_depth(poses, R) - c.body_tolerance)
         if self._held and c.grasp_penalty > 0:
             for _, centre, anchor in self._held:
